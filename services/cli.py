@@ -1,0 +1,78 @@
+"""The ``raspectloc`` command: a dispatcher over subcommand modules.
+
+Subcommand modules are imported only when chosen, so ``raspectloc probe ...`` on a small board
+never imports what the localiser host needs (scipy, rerun). Each module provides
+``add_arguments(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from raspectloc_common import __version__
+from raspectloc_common.errors import RaSpectLocError
+
+# name -> (module, one-line help). Order is the order shown in --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("services.tools.demo_cli", "run the simulated demo on the embedded hotel map"),
+    "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
+    "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
+    "localise": ("services.tools.localise_cli", "run the localiser offline over a simulated scenario"),
+}
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    width = max(len(name) for name in COMMANDS)
+    lines = [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    parser = argparse.ArgumentParser(
+        prog="raspectloc",
+        description="RaSpectLoc: material-aware robot localisation from Raman spectra.",
+        epilog="commands:\n" + "\n".join(lines) + "\n\nRun 'raspectloc COMMAND --help' for a command's options.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"raspectloc {__version__}")
+    parser.add_argument("command", nargs="?", help="one of: " + ", ".join(COMMANDS))
+    return parser
+
+
+def build_parser(name: str) -> tuple[argparse.ArgumentParser, object]:
+    """Parser and module of subcommand ``name``."""
+    module_name, help_ = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(
+        prog=f"raspectloc {name}",
+        description=(module.__doc__ or help_).strip(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    module.add_arguments(parser)
+    return parser, module
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0].startswith("-") or argv[0] not in COMMANDS:
+        parser = _top_parser()
+        if argv and not argv[0].startswith("-"):
+            parser.print_usage(sys.stderr)
+            print(f"raspectloc: error: unknown command {argv[0]!r} (choose from {', '.join(COMMANDS)})", file=sys.stderr)
+            return 2
+        parser.parse_args(argv)
+        parser.print_help()
+        return 0
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    parser, module = build_parser(argv[0])
+    args = parser.parse_args(argv[1:])
+    try:
+        return int(module.run(args) or 0)
+    except RaSpectLocError as err:
+        print(f"raspectloc {argv[0]}: error: {err}", file=sys.stderr)
+        return err.exit_status
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Shared fixtures.
+
+The paper's dataset lives beside the checkout at ``../shared/datasets/cvssp-ba00`` (CI has it; a
+user's clone does not). ``RASPECTLOC_DATASET`` overrides the location. Tests that need it take
+the ``cvssp_dataset`` fixture and are skipped, saying why, when it is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def dataset_path() -> Path:
+    env = os.environ.get("RASPECTLOC_DATASET")
+    if env:
+        return Path(env)
+    return REPO_ROOT.parent / "shared" / "datasets" / "cvssp-ba00"
+
+
+@pytest.fixture(scope="session")
+def cvssp_dataset() -> Path:
+    path = dataset_path()
+    if not (path / "map" / "BA00_6.yaml").is_file():
+        pytest.skip(f"CVSSP dataset not found at {path} (set RASPECTLOC_DATASET to its folder)")
+    return path
