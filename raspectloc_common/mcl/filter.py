@@ -1,0 +1,292 @@
+"""The material-aware Monte-Carlo localiser.
+
+``MaterialMcl`` holds the particles (x, y, yaw) and their weights as arrays and runs, per scan:
+gating on odometry -> motion update -> preprocessing and spectral matching (once per reading,
+against the M library spectra) -> sensor models -> log-weight update -> estimate -> resampling
+(when the effective sample size drops) with optional augmented-MCL injection. It knows nothing
+of Zenoh: the offline runner and the localiser service feed it the same way.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from raspectloc_common.geometry import relative, wrap_angle
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl.estimate import PoseEstimate, weighted_estimate
+from raspectloc_common.mcl.motion import OdometryMotionModel
+from raspectloc_common.mcl.observation import Observation
+from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
+from raspectloc_common.mcl.panorama import PanoramaCache
+from raspectloc_common.mcl.params import FilterParams
+from raspectloc_common.mcl.resampling import effective_sample_size, kld_resample, low_variance_resample
+from raspectloc_common.mcl.sensors import (
+    MaterialBeamModel,
+    MaterialLikelihoodFieldModel,
+    RangeBeamModel,
+    RangeLikelihoodFieldModel,
+    ScanGeometry,
+)
+from raspectloc_common.mcl.weighting import combine
+from raspectloc_common.similarity import Similarity
+from raspectloc_common.spectra import Preprocessor
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One probe scan as the engine takes it.
+
+    stamps : (R,) [s] acquisition time of each reading; bearings : (R,) [rad, robot frame];
+    ranges : (R,) [m], NaN where none; counts : (R, n) raw spectra on the map's axis (rows of
+    readings without a spectrum are ignored); has_spectrum : (R,) bool.
+    """
+
+    stamps: np.ndarray
+    bearings: np.ndarray
+    ranges: np.ndarray
+    counts: np.ndarray
+    has_spectrum: np.ndarray
+
+    @property
+    def stamp(self) -> float:
+        """Reference stamp of the scan: its latest reading [s]."""
+        return float(np.max(self.stamps))
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """What one filter update did."""
+
+    stamp: float
+    estimate: PoseEstimate
+    particles: int
+    ess: float
+    resampled: bool
+    injected: int
+    recovered: bool
+
+
+class MaterialMcl:
+    """Particle filter over ``grid_map``; ``seed`` makes every run bit-for-bit repeatable."""
+
+    def __init__(
+        self,
+        grid_map: MaterialMap,
+        params: FilterParams,
+        preprocessor: Preprocessor,
+        seed: int = 0,
+    ):
+        self.map = grid_map
+        self.params = params
+        self.preprocessor = preprocessor
+        self.rng = np.random.default_rng(seed)
+        self.motion = OdometryMotionModel(params.motion)
+        library = preprocessor.apply(grid_map.spectra)
+        self.similarity = Similarity(params.function, library, grid_map.axis, params.similarity)
+        self.cache = PanoramaCache(grid_map, params.panorama_bins, params.max_range)
+        self.range_model = self._range_model() if params.uses_range else None
+        self.material_model = self._material_model() if params.uses_material else None
+        self.odometry = OdometryBuffer(params.odometry_buffer_s)
+        self._free_cells = grid_map.free_cells()
+        if self._free_cells.shape[0] == 0:
+            raise ValueError(f"map {grid_map.source}: has no free cell to put particles in")
+        self.poses = np.empty((0, 3))
+        self.log_weights = np.empty(0)
+        self._last_odom: np.ndarray | None = None
+        self._log_w_slow: float | None = None
+        self._log_w_fast: float | None = None
+        self.counters: Counter[str] = Counter()
+        self.timing: Counter[str] = Counter()
+
+    # -- initialisation -------------------------------------------------------------------
+    def initialise_gaussian(self, mean: np.ndarray, sigma: np.ndarray) -> None:
+        """Particles ~ N(mean, diag(sigma^2)); mean (3,) [m, m, rad], sigma (3,)."""
+        mean = np.asarray(mean, dtype=np.float64)
+        sigma = np.asarray(sigma, dtype=np.float64)
+        if mean.shape != (3,) or sigma.shape != (3,) or np.any(sigma < 0):
+            raise ValueError(f"mean and sigma: expected shape (3,) with sigma >= 0, got {mean}, {sigma}")
+        n = self.params.particles if self.params.kld is None else self.params.kld.max_particles
+        poses = mean + self.rng.standard_normal((n, 3)) * sigma
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        self._set_particles(poses)
+
+    def initialise_global(self) -> None:
+        """Particles uniform over free space and heading (global localisation)."""
+        n = self.params.particles if self.params.kld is None else self.params.kld.max_particles
+        self._set_particles(self._uniform_free(n))
+
+    def _set_particles(self, poses: np.ndarray) -> None:
+        self.poses = poses
+        self.log_weights = np.full(poses.shape[0], -np.log(poses.shape[0]))
+        self._last_odom = None
+        self._log_w_slow = self._log_w_fast = None
+
+    def _uniform_free(self, n: int) -> np.ndarray:
+        cells = self._free_cells[self.rng.integers(0, self._free_cells.shape[0], n)]
+        xy = self.map.cell_to_world(cells) + (self.rng.random((n, 2)) - 0.5) * self.map.resolution
+        yaw = self.rng.uniform(-np.pi, np.pi, n)
+        return np.column_stack([xy, yaw])
+
+    # -- inputs ---------------------------------------------------------------------------
+    def add_odometry(self, stamps: np.ndarray | float, poses: np.ndarray) -> None:
+        """Buffer odometry samples (odom frame): ``stamps`` (K,) [s], ``poses`` (K, 3)."""
+        self.odometry.add(stamps, poses)
+
+    def needs_update(self, stamp: float) -> bool:
+        """Whether a scan whose latest reading is at ``stamp`` would pass the update gate."""
+        if self.poses.shape[0] == 0 or not self.odometry.covers([stamp]):
+            return False
+        if self._last_odom is None:
+            return True
+        delta = relative(self._last_odom, self.odometry.at([stamp])[0])
+        return bool(
+            np.hypot(delta[0], delta[1]) >= self.params.update_min_d
+            or abs(delta[2]) >= self.params.update_min_a
+        )
+
+    def process_scan(self, scan: Scan) -> UpdateResult | None:
+        """Run one update with ``scan``; None when the gate or the odometry says skip."""
+        if self.poses.shape[0] == 0:
+            raise RuntimeError("the filter has no particles: call initialise_* first")
+        self.counters["scans"] += 1
+        if not self.odometry.covers(scan.stamps):
+            self.counters["scans_outside_odometry"] += 1
+            return None
+        if not self.needs_update(scan.stamp):
+            self.counters["scans_gated"] += 1
+            return None
+        start = time.perf_counter()
+        odom_ref = self.odometry.at([scan.stamp])[0]
+        if self._last_odom is not None:
+            self.poses = self.motion.sample(self.poses, self._last_odom, odom_ref, self.rng)
+        self._last_odom = odom_ref
+        t_motion = time.perf_counter()
+        obs = self._observe(scan, odom_ref)
+        t_observe = time.perf_counter()
+        log_lik = self._log_likelihood(obs)
+        result = self._weigh_and_resample(log_lik, scan.stamp)
+        end = time.perf_counter()
+        self.timing["motion_s"] += t_motion - start
+        self.timing["preprocess_match_s"] += t_observe - t_motion
+        self.timing["weigh_resample_s"] += end - t_observe
+        self.counters["updates"] += 1
+        return result
+
+    # -- update steps ---------------------------------------------------------------------
+    def _observe(self, scan: Scan, odom_ref: np.ndarray) -> Observation:
+        stamps = np.asarray(scan.stamps, dtype=np.float64)
+        if np.all(stamps == stamps[0]):
+            offsets = np.zeros((stamps.size, 3))
+        else:
+            offsets = relative(odom_ref, self.odometry.at(stamps))
+        has = np.asarray(scan.has_spectrum, dtype=bool)
+        likelihood = np.zeros((stamps.size, self.similarity.m))
+        if self.params.uses_material and has.any():
+            processed = self.preprocessor.apply(np.asarray(scan.counts)[has])
+            usable = np.any(processed > 0, axis=1)
+            rows = np.flatnonzero(has)[usable]
+            if rows.size:
+                likelihood[rows] = self.similarity.likelihood(processed[usable])
+            has = has.copy()
+            has[np.flatnonzero(has)[~usable]] = False
+        return Observation(
+            offsets=offsets,
+            bearings=np.asarray(scan.bearings, dtype=np.float64),
+            ranges=np.asarray(scan.ranges, dtype=np.float64),
+            has_spectrum=has,
+            material_likelihood=likelihood,
+        )
+
+    def _log_likelihood(self, obs: Observation) -> np.ndarray:
+        geometry = ScanGeometry(self.poses, obs, self.cache)
+        p_range = self.range_model.probabilities(geometry) if self.range_model else None
+        p_material = self.material_model.probabilities(geometry) if self.material_model else None
+        p = self.params
+        log_lik = combine(p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature)
+        # A particle inside an obstacle or off the map cannot be the robot.
+        free = self.map.is_free_at(self.poses[:, :2])
+        return np.where(free, log_lik, log_lik - 50.0)
+
+    def _weigh_and_resample(self, log_lik: np.ndarray, stamp: float) -> UpdateResult:
+        log_w = self.log_weights + log_lik
+        recovered = False
+        if not np.any(np.isfinite(log_w)):
+            recovered = self._recover()
+            log_w = self.log_weights.copy()
+        log_w_avg = float(np.logaddexp.reduce(log_w))  # sum_i w_prev_i * L_i
+        self._track_averages(log_w_avg)
+        log_w = log_w - log_w_avg
+        weights = np.exp(log_w)
+        estimate = weighted_estimate(self.poses, weights)
+        ess = effective_sample_size(weights)
+        resampled = False
+        injected = 0
+        if ess < self.params.resample_ess_ratio * weights.size:
+            injected = self._resample(weights)
+            resampled = True
+        else:
+            self.log_weights = log_w
+        return UpdateResult(stamp, estimate, self.poses.shape[0], ess, resampled, injected, recovered)
+
+    def _track_averages(self, log_w_avg: float) -> None:
+        if self.params.alpha_slow <= 0:
+            return
+        if self._log_w_slow is None:
+            self._log_w_slow = self._log_w_fast = log_w_avg
+            return
+        a_s, a_f = self.params.alpha_slow, self.params.alpha_fast
+        self._log_w_slow = float(np.logaddexp(np.log1p(-a_s) + self._log_w_slow, np.log(a_s) + log_w_avg))
+        self._log_w_fast = float(np.logaddexp(np.log1p(-a_f) + self._log_w_fast, np.log(a_f) + log_w_avg))
+
+    def _resample(self, weights: np.ndarray) -> int:
+        if self.params.kld is not None:
+            index = kld_resample(self.poses, weights, self.params.kld, self.rng)
+        else:
+            index = low_variance_resample(weights, self.params.particles, self.rng)
+        poses = self.poses[index]
+        injected = 0
+        if self._log_w_slow is not None:
+            p_inject = max(0.0, 1.0 - float(np.exp(self._log_w_fast - self._log_w_slow)))
+            injected = int(self.rng.binomial(poses.shape[0], p_inject)) if p_inject > 0 else 0
+            if injected:
+                poses[self.rng.choice(poses.shape[0], injected, replace=False)] = self._uniform_free(injected)
+                self.counters["particles_injected"] += injected
+                # nav2 resets the averages after an injection so it does not repeat at once.
+                self._log_w_fast = self._log_w_slow
+        self.poses = poses
+        self.log_weights = np.full(poses.shape[0], -np.log(poses.shape[0]))
+        self.counters["resamples"] += 1
+        return injected
+
+    def _recover(self) -> bool:
+        """All weights vanished: respread around the last estimate and say so."""
+        centre = weighted_estimate(self.poses, np.ones(self.poses.shape[0])).pose
+        log.warning("all particle weights vanished; reinitialising around %s", np.round(centre, 3))
+        last_odom = self._last_odom
+        self.initialise_gaussian(centre, np.asarray(self.params.recovery_sigma))
+        self._last_odom = last_odom
+        self.counters["recoveries"] += 1
+        return True
+
+    def estimate(self) -> PoseEstimate:
+        """Current weighted mean pose and covariance."""
+        return weighted_estimate(self.poses, np.exp(self.log_weights - self.log_weights.max()))
+
+    def _range_model(self):
+        p = self.params
+        if p.range_model == "beam":
+            return RangeBeamModel(self.map, p.range_beam, p.max_range)
+        return RangeLikelihoodFieldModel(self.map, p.range_likelihood_field, p.max_range)
+
+    def _material_model(self):
+        p = self.params
+        if p.material_model == "likelihood_field":
+            return MaterialLikelihoodFieldModel(self.map, p.material_likelihood_field, p.max_range)
+        return MaterialBeamModel(self.map, p.material_beam, p.max_range)

@@ -1,0 +1,124 @@
+"""Per-cell panoramas: the first obstacle (range, material) at each of B bearings from a cell.
+
+Ray casting decides the filter's speed (1,000 particles x 361 bearings = 361k rays per update).
+Particles cluster, so most rays of an update start in a few hundred cells that earlier updates
+already saw. A panorama stores, for a free cell's centre, the range and material of the first
+occupied cell at each of ``bins`` evenly spaced world bearings; a full-circle scan from a
+particle is then a gather of its cell's row at bearing bins shifted by the particle's yaw.
+Panoramas are cast lazily, the first time a particle lands in a cell, and kept.
+
+Approximation: the ray starts at the cell centre (within res/sqrt(2) of the particle) and the
+bearing is rounded to the nearest bin (within 180/bins degrees). Memory: 3 bytes per bearing per
+visited cell (uint16 range in millimetres, int8 material), about 1 KB per cell at 360 bins.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from raspectloc_common.material_map import MaterialMap
+
+NO_HIT_MM = np.iinfo(np.uint16).max
+"""Stored range meaning "nothing within the cache's max range"."""
+
+
+class PanoramaCache:
+    """Lazily filled panoramas of a ``MaterialMap`` (see the module docstring).
+
+    bins : number of bearing bins over the full circle; max_range : [m], at most 65.5 m.
+    """
+
+    def __init__(self, grid_map: MaterialMap, bins: int = 360, max_range: float = 12.0):
+        if bins < 4:
+            raise ValueError(f"bins: must be >= 4, got {bins}")
+        if not 0 < max_range < NO_HIT_MM / 1000.0:
+            raise ValueError(f"max_range: must lie in (0, {NO_HIT_MM / 1000.0}) m, got {max_range}")
+        self.map = grid_map
+        self.bins = int(bins)
+        self.max_range = float(max_range)
+        self.bin_width = 2.0 * np.pi / self.bins
+        # -1: free, not cast yet; -2: occupied or unknown, never cast.
+        self._slot = np.where(grid_map.free, -1, -2).astype(np.int32)
+        self._ranges_mm = np.empty((0, self.bins), dtype=np.uint16)
+        self._material = np.empty((0, self.bins), dtype=np.int8)
+        self._filled = 0
+        self.rays_cast = 0
+
+    @property
+    def cells_filled(self) -> int:
+        return self._filled
+
+    @property
+    def nbytes(self) -> int:
+        return int(self._slot.nbytes + self._ranges_mm.nbytes + self._material.nbytes)
+
+    def bearing_bins(self, angles: np.ndarray) -> np.ndarray:
+        """Nearest bin index of world bearings ``angles`` [rad] (any shape)."""
+        return np.rint(np.asarray(angles) / self.bin_width).astype(np.int64) % self.bins
+
+    def slots(self, xy: np.ndarray) -> np.ndarray:
+        """Panorama row of the cell under each point ``xy`` (..., 2); -1 if not a free cell.
+
+        Casts the panoramas of free cells not seen before.
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        flat = xy.reshape(-1, 2)
+        cells = self.map.world_to_cell(flat)
+        inside = self.map.in_bounds(cells)
+        slot = np.full(flat.shape[0], -1, dtype=np.int64)
+        col, row = cells[inside, 0], cells[inside, 1]
+        slot[inside] = self._slot[row, col]
+        need = inside.copy()
+        need[inside] = self._slot[row, col] == -1
+        if need.any():
+            self._fill(np.unique(cells[need], axis=0))
+            slot[inside] = self._slot[row, col]
+        slot[slot < 0] = -1
+        return slot.reshape(xy.shape[:-1])
+
+    def lookup(self, slots: np.ndarray, bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Range [m] (inf = no hit) and material (-1 none) at panorama rows ``slots`` and bins.
+
+        ``slots`` and ``bins`` broadcast together; rows -1 (not a free cell) give range 0 and
+        material -1 (the particle is inside an obstacle or off the map).
+        """
+        slots, bins = np.broadcast_arrays(slots, bins)
+        valid = slots >= 0
+        safe = np.where(valid, slots, 0)
+        if self._filled == 0:
+            mm = np.zeros(slots.shape, dtype=np.uint16)
+            material = np.full(slots.shape, -1, dtype=np.int8)
+        else:
+            mm = self._ranges_mm[safe, bins]
+            material = self._material[safe, bins]
+        ranges = np.where(mm == NO_HIT_MM, np.inf, mm * 1e-3)
+        ranges = np.where(valid, ranges, 0.0)
+        material = np.where(valid, material, -1)
+        return ranges, material.astype(np.int64)
+
+    def _fill(self, cells: np.ndarray) -> None:
+        """Cast the panoramas of ``cells`` (K, 2) (col, row), all free and not yet cast."""
+        k = cells.shape[0]
+        self._reserve(self._filled + k)
+        centres = self.map.cell_to_world(cells)
+        angles = np.arange(self.bins) * self.bin_width
+        origins = np.repeat(centres, self.bins, axis=0)
+        hits = self.map.cast_rays(origins, np.tile(angles, k), self.max_range)
+        mm = np.where(np.isfinite(hits.range), np.rint(hits.range * 1e3), NO_HIT_MM)
+        rows = slice(self._filled, self._filled + k)
+        self._ranges_mm[rows] = mm.reshape(k, self.bins).astype(np.uint16)
+        self._material[rows] = hits.material.reshape(k, self.bins).astype(np.int8)
+        self._slot[cells[:, 1], cells[:, 0]] = np.arange(self._filled, self._filled + k)
+        self._filled += k
+        self.rays_cast += k * self.bins
+
+    def _reserve(self, needed: int) -> None:
+        capacity = self._ranges_mm.shape[0]
+        if needed <= capacity:
+            return
+        new_capacity = max(needed, 2 * capacity, 1024)
+        for name in ("_ranges_mm", "_material"):
+            old = getattr(self, name)
+            grown = np.empty((new_capacity, self.bins), dtype=old.dtype)
+            grown[: self._filled] = old[: self._filled]
+            setattr(self, name, grown)

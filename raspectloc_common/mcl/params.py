@@ -1,0 +1,103 @@
+"""Filter parameters: one frozen dataclass, nav2_amcl names where they mean the same thing."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from raspectloc_common.mcl.motion import OdometryMotionModelParams
+from raspectloc_common.mcl.resampling import KldParams
+from raspectloc_common.mcl.sensors import (
+    MaterialBeamModelParams,
+    MaterialLikelihoodFieldModelParams,
+    RangeBeamModelParams,
+    RangeLikelihoodFieldModelParams,
+)
+from raspectloc_common.similarity import FUNCTIONS, SimilarityParams
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Settings of ``MaterialMcl``."""
+
+    particles: int = 1000
+    """Particle count when not adaptive (nav2: max_particles with KLD off)."""
+    kld: KldParams | None = None
+    """KLD-adaptive particle count; None keeps ``particles`` fixed."""
+    update_min_d: float = 0.25
+    """Translation that triggers a filter update [m] (nav2: update_min_d)."""
+    update_min_a: float = 0.2
+    """Rotation that triggers a filter update [rad] (nav2: update_min_a)."""
+    resample_ess_ratio: float = 0.5
+    """Resample when the effective sample size falls below this fraction of the count."""
+    alpha_slow: float = 0.0
+    """Augmented MCL slow average rate (nav2: recovery_alpha_slow; 0 disables injection)."""
+    alpha_fast: float = 0.0
+    """Augmented MCL fast average rate (nav2: recovery_alpha_fast)."""
+    eps_range: float = 0.0
+    """Weight of the range model, eps_R in p = eps_R P_range + eps_m P_material."""
+    eps_material: float = 1.0
+    """Weight of the material model, eps_m."""
+    combination: Literal["tempered_product", "sum_of_cubes"] = "tempered_product"
+    """How per-reading probabilities make a particle weight (see ``weighting``)."""
+    temperature: float = 0.05
+    """Exponent of the tempered product (1 = independent readings)."""
+    range_model: Literal["likelihood_field", "beam"] = "likelihood_field"
+    material_model: Literal["beam", "likelihood_field"] = "beam"
+    function: str = "modl2"
+    """Spectral similarity function: sam, kl, wasserstein, modl2 or slk."""
+    similarity: SimilarityParams = field(default_factory=SimilarityParams)
+    max_range: float = 12.0
+    """The probe's range [m] (nav2: laser_max_range)."""
+    panorama_bins: int = 360
+    """Bearing bins of the per-cell panoramas used for ray casting."""
+    motion: OdometryMotionModelParams = field(default_factory=OdometryMotionModelParams)
+    range_likelihood_field: RangeLikelihoodFieldModelParams = field(
+        default_factory=RangeLikelihoodFieldModelParams
+    )
+    range_beam: RangeBeamModelParams = field(default_factory=RangeBeamModelParams)
+    material_beam: MaterialBeamModelParams = field(default_factory=MaterialBeamModelParams)
+    material_likelihood_field: MaterialLikelihoodFieldModelParams = field(
+        default_factory=MaterialLikelihoodFieldModelParams
+    )
+    odometry_buffer_s: float = 30.0
+    """How much odometry history is kept to place readings by their stamps [s]."""
+    recovery_sigma: tuple[float, float, float] = (1.0, 1.0, 3.14)
+    """Spread [m, m, rad] around the last estimate used when all weights vanish."""
+
+    def __post_init__(self) -> None:
+        if self.particles < 1:
+            raise ValueError(f"particles: must be a positive count, got {self.particles}")
+        if self.update_min_d < 0 or self.update_min_a < 0:
+            raise ValueError("update_min_d and update_min_a: must be >= 0")
+        if not 0.0 < self.resample_ess_ratio <= 1.0:
+            raise ValueError(f"resample_ess_ratio: must lie in (0, 1], got {self.resample_ess_ratio}")
+        if not (0.0 <= self.alpha_slow <= 1.0 and 0.0 <= self.alpha_fast <= 1.0):
+            raise ValueError("alpha_slow and alpha_fast: must lie in [0, 1]")
+        if self.alpha_slow > 0 and self.alpha_fast <= self.alpha_slow:
+            raise ValueError(
+                f"alpha_fast ({self.alpha_fast}) must exceed alpha_slow ({self.alpha_slow}) when injection is on"
+            )
+        if self.eps_range < 0 or self.eps_material < 0 or self.eps_range + self.eps_material <= 0:
+            raise ValueError(
+                f"eps_range ({self.eps_range}) and eps_material ({self.eps_material}): "
+                "must be >= 0 with a positive sum"
+            )
+        if self.temperature <= 0:
+            raise ValueError(f"temperature: must be positive, got {self.temperature}")
+        if self.function not in FUNCTIONS:
+            raise ValueError(f"function: unknown {self.function!r} (choose from {', '.join(FUNCTIONS)})")
+        if self.max_range <= 0:
+            raise ValueError(f"max_range: must be positive, got {self.max_range}")
+        if self.panorama_bins < 36:
+            raise ValueError(f"panorama_bins: must be >= 36, got {self.panorama_bins}")
+        if any(s <= 0 for s in self.recovery_sigma):
+            raise ValueError(f"recovery_sigma: must be positive, got {self.recovery_sigma}")
+
+    @property
+    def uses_range(self) -> bool:
+        return self.eps_range > 0
+
+    @property
+    def uses_material(self) -> bool:
+        return self.eps_material > 0
