@@ -1,13 +1,25 @@
-"""Spectral axis and preprocessing.
+"""Spectral axis and the preprocessing pipeline applied to map spectra and observations.
 
-(Skeleton: ``SpectralAxis`` is the shared type; the preprocessing pipeline is added here.)
+Pipeline order (``Preprocessor.apply``): resample -> despike -> baseline -> clip -> normalise.
+Despiking comes first because a cosmic spike would pull a least-squares baseline up.
+
+Baseline methods: ``modpoly`` runs batched over all rows here (the same iterations as
+pybaselines 1.2.1's ``Baseline.modpoly``, checked against it in tests); ``asls``, ``airpls``
+and ``snip`` call one ``pybaselines.Baseline`` object (built once per axis) row by row, which
+is 5-10x slower (benchmarks/reports/2026-12-14-similarity.md has the timings behind the
+default). A batched Whittaker solve through scipy's ``solveh_banded`` on the stacked rows was
+tried and was slower still (15 ms per solve for 361 x 512), so it is not used.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+BaselineMethod = Literal["none", "modpoly", "asls", "airpls", "snip"]
+Normalisation = Literal["none", "sum", "max", "vector"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -22,12 +34,16 @@ class SpectralAxis:
     def __post_init__(self) -> None:
         wn = np.asarray(self.wavenumbers, dtype=np.float64)
         if wn.ndim != 1 or wn.size < 2:
-            raise ValueError(f"wavenumbers: expected a 1-D array of at least 2 values, got shape {wn.shape}")
+            raise ValueError(
+                f"wavenumbers: expected a 1-D array of at least 2 values, got shape {wn.shape}"
+            )
         if not np.all(np.isfinite(wn)):
             raise ValueError("wavenumbers: contains NaN or infinite values")
         if np.any(np.diff(wn) <= 0):
             i = int(np.argmax(np.diff(wn) <= 0))
-            raise ValueError(f"wavenumbers: not strictly increasing at index {i + 1} ({wn[i]} -> {wn[i + 1]})")
+            raise ValueError(
+                f"wavenumbers: not strictly increasing at index {i + 1} ({wn[i]} -> {wn[i + 1]})"
+            )
         wn = wn.copy()
         wn.setflags(write=False)
         object.__setattr__(self, "wavenumbers", wn)
@@ -49,9 +65,25 @@ class SpectralAxis:
     def max(self) -> float:
         return float(self.wavenumbers[-1])
 
+    @property
+    def spacing(self) -> np.ndarray:
+        """Gaps between neighbouring points, shape (n - 1,), [cm^-1]."""
+        return np.diff(self.wavenumbers)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Trapezoid-rule bin widths, shape (n,), [cm^-1]: ``weights @ y`` integrates y."""
+        d = self.spacing
+        w = np.zeros(self.n)
+        w[:-1] += d / 2
+        w[1:] += d / 2
+        return w
+
     def same_as(self, other: SpectralAxis, atol: float = 1e-6) -> bool:
         """True when both axes have the same points (within ``atol`` cm^-1)."""
-        return self.n == other.n and bool(np.allclose(self.wavenumbers, other.wavenumbers, rtol=0, atol=atol))
+        return self.n == other.n and bool(
+            np.allclose(self.wavenumbers, other.wavenumbers, rtol=0, atol=atol)
+        )
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, SpectralAxis) and self.same_as(other)
@@ -61,3 +93,283 @@ class SpectralAxis:
 
     def __len__(self) -> int:
         return self.n
+
+
+def as_spectra(spectra: object, n: int, name: str = "spectra") -> tuple[np.ndarray, bool]:
+    """``spectra`` as a float64 (k, n) array (a view where possible) and whether it was 1-D.
+
+    Raises ValueError naming ``name`` for a wrong shape or NaN/inf values.
+    """
+    arr = np.asarray(spectra, dtype=np.float64)
+    was_1d = arr.ndim == 1
+    if was_1d:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != n:
+        raise ValueError(f"{name}: expected shape (k, {n}) or ({n},), got {np.shape(spectra)}")
+    if not np.isfinite(arr).all():
+        row = int(np.argmax(~np.isfinite(arr).all(axis=1)))
+        raise ValueError(f"{name}: row {row} contains NaN or infinite values")
+    return arr, was_1d
+
+
+def resample(
+    spectra: np.ndarray, from_axis: SpectralAxis, to_axis: SpectralAxis, fill: float | None = None
+) -> np.ndarray:
+    """Linear interpolation of ``spectra`` (k, from_axis.n) onto ``to_axis``: (k, to_axis.n).
+
+    Target points outside ``from_axis`` raise ValueError naming both ranges, unless ``fill``
+    is given (then they take that value). A 1-D input gives a 1-D output.
+    """
+    y, was_1d = as_spectra(spectra, from_axis.n)
+    x, t = from_axis.wavenumbers, to_axis.wavenumbers
+    tol = 1e-9 * (from_axis.max - from_axis.min)
+    outside = (t < from_axis.min - tol) | (t > from_axis.max + tol)
+    if outside.any() and fill is None:
+        raise ValueError(
+            f"to_axis: range {to_axis.min:g}..{to_axis.max:g} cm^-1 lies outside from_axis "
+            f"range {from_axis.min:g}..{from_axis.max:g} cm^-1 (pass fill= to allow it)"
+        )
+    tc = np.clip(t, x[0], x[-1])
+    hi = np.clip(np.searchsorted(x, tc, side="right"), 1, x.size - 1)
+    frac = (tc - x[hi - 1]) / (x[hi] - x[hi - 1])
+    out = y[:, hi - 1] * (1.0 - frac) + y[:, hi] * frac
+    if outside.any():
+        out[:, outside] = fill
+    return out[0] if was_1d else out
+
+
+@dataclass(frozen=True)
+class BaselineParams:
+    """Baseline removal: algorithm name (pybaselines' names) and its parameters."""
+
+    # Default modpoly order 5: 22 ms for the whole pipeline on 361 x 512 (asls 131, airpls 127),
+    # residual at the shot-noise floor; order 3 left broad residue that broke Wasserstein
+    # matching (benchmarks/reports/2026-12-14-similarity.md).
+    method: BaselineMethod = "modpoly"
+    poly_order: int = 5  # modpoly: polynomial order (Lieber & Mahadevan-Jansen 2003)
+    lam: float = 1e5  # asls/airpls: Whittaker smoothing lambda (Eilers 2003), index-based
+    p: float = 0.01  # asls: asymmetry weight for points above the baseline
+    half_window: int = 40  # snip: max half window [bins] (Ryan et al. 1988)
+    max_iter: int = 100  # modpoly/asls/airpls: iteration cap
+    tol: float = 1e-3  # modpoly/asls/airpls: exit criterion (pybaselines' meaning)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.poly_order <= 10:
+            raise ValueError(f"poly_order: must be in 0..10, got {self.poly_order}")
+        if not self.lam > 0:
+            raise ValueError(f"lam: must be > 0, got {self.lam}")
+        if not 0 < self.p < 1:
+            raise ValueError(f"p: must be in (0, 1), got {self.p}")
+        if self.half_window < 1:
+            raise ValueError(f"half_window: must be >= 1, got {self.half_window}")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter: must be >= 1, got {self.max_iter}")
+        if not self.tol > 0:
+            raise ValueError(f"tol: must be > 0, got {self.tol}")
+
+
+@dataclass(frozen=True)
+class DespikeParams:
+    """Cosmic-ray removal after Whitaker & Hayes (2018): modified z-score of first differences.
+
+    A spike is a run of at most ``max_width`` points entered by one rise and left by one fall
+    whose modified z-scores exceed ``threshold``, with the differences just outside the run
+    below it. Plain Whitaker-Hayes (every point next to an outlying difference) flattened up to
+    9 % of the dataset's clean spectra, whose Raman peaks are only 4-6 bins wide; with the
+    isolation test no point of the eight dataset spectra is touched while every simulated
+    cosmic spike is caught. Spikes within 2 bins of either end, or on a steep peak flank, are
+    missed. Spike points become the mean of the non-spike points within ``window`` bins.
+    """
+
+    enabled: bool = True
+    threshold: float = 8.0  # modified z-score limit on first differences
+    window: int = 3  # half width [bins] of the replacement neighbourhood
+    max_width: int = 2  # widest spike [bins]; cosmic rays hit 1-2 detector columns
+
+    def __post_init__(self) -> None:
+        if not self.threshold > 0:
+            raise ValueError(f"threshold: must be > 0, got {self.threshold}")
+        if self.window < 1:
+            raise ValueError(f"window: must be >= 1, got {self.window}")
+        if not 1 <= self.max_width <= 5:
+            raise ValueError(f"max_width: must be in 1..5, got {self.max_width}")
+
+
+@dataclass(frozen=True)
+class ResampleParams:
+    """Common target axis: ``n`` evenly spaced points from ``start`` to ``stop`` cm^-1."""
+
+    start: float
+    stop: float
+    n: int
+
+    def __post_init__(self) -> None:
+        if not self.stop > self.start:
+            raise ValueError(f"stop: must exceed start ({self.start}), got {self.stop}")
+        if self.n < 2:
+            raise ValueError(f"n: must be >= 2, got {self.n}")
+
+    def axis(self) -> SpectralAxis:
+        return SpectralAxis.linear(self.start, self.stop, self.n)
+
+
+@dataclass(frozen=True)
+class PreprocessingParams:
+    """The preprocessing pipeline; YAML maps onto it with ``config.from_mapping``."""
+
+    resample: ResampleParams | None = None  # None: keep the input axis
+    despike: DespikeParams = field(default_factory=DespikeParams)
+    baseline: BaselineParams = field(default_factory=BaselineParams)
+    clip_negative: bool = True  # set values < 0 to 0 after baseline removal
+    normalise: Normalisation = "sum"
+
+    def __post_init__(self) -> None:
+        if self.normalise not in ("none", "sum", "max", "vector"):
+            raise ValueError(f"normalise: unknown {self.normalise!r}")
+        if self.baseline.method not in ("none", "modpoly", "asls", "airpls", "snip"):
+            raise ValueError(f"baseline.method: unknown {self.baseline.method!r}")
+
+
+def despike(spectra: np.ndarray, params: DespikeParams | None = None) -> np.ndarray:
+    """Whitaker-Hayes despiking of ``spectra`` (k, n) -> new (k, n) array; see DespikeParams."""
+    params = params or DespikeParams()
+    y = np.asarray(spectra, dtype=np.float64)
+    if y.ndim != 2 or y.shape[1] < 3:
+        raise ValueError(f"spectra: expected shape (k, n >= 3), got {y.shape}")
+    d = np.diff(y, axis=1)
+    med = np.median(d, axis=1, keepdims=True)
+    mad = np.median(np.abs(d - med), axis=1, keepdims=True)
+    # A row with MAD 0 (flat or mostly flat) has no usable noise scale: no spikes there.
+    z = np.divide(0.6745 * (d - med), mad, out=np.zeros_like(d), where=mad > 0)
+    t = params.threshold
+    up, down, quiet = z > t, z < -t, np.abs(z) < t
+    spike = np.zeros(y.shape, dtype=bool)
+    n = y.shape[1]
+    for w in range(1, params.max_width + 1):
+        # Run y[i : i + w], i in 2..n - w - 2: rise d[i - 1], fall d[i + w - 1], and quiet
+        # d[i - 2], d[i + w] on either side. Real peaks rise over several outlying steps.
+        hit = up[:, 1 : n - w - 2] & down[:, w + 1 : n - 2]
+        hit &= quiet[:, : n - w - 3] & quiet[:, w + 2 : n - 1]
+        for j in range(w):
+            spike[:, 2 + j : n - w - 1 + j] |= hit
+    if not spike.any():
+        return y.copy()
+    good = (~spike).astype(np.float64)
+    sums = _window_sum(y * good, params.window)
+    counts = _window_sum(good, params.window)
+    repl = np.divide(sums, counts, out=y.copy(), where=counts > 0)
+    return np.where(spike, repl, y)
+
+
+def _window_sum(a: np.ndarray, h: int) -> np.ndarray:
+    """Sum of ``a`` (k, n) over index windows [i - h, i + h] clipped to the row."""
+    c = np.zeros((a.shape[0], a.shape[1] + 1))
+    np.cumsum(a, axis=1, out=c[:, 1:])
+    idx = np.arange(a.shape[1])
+    lo, hi = np.clip(idx - h, 0, a.shape[1]), np.clip(idx + h + 1, 0, a.shape[1])
+    return c[:, hi] - c[:, lo]
+
+
+def normalise(spectra: np.ndarray, how: Normalisation) -> np.ndarray:
+    """Scale each row of ``spectra`` (k, n) to unit sum, max, or L2 norm -> new (k, n) array.
+
+    A row whose scale is not positive (all zero, or a non-positive sum) becomes all zero,
+    never NaN; the similarity functions then reject it as an all-zero spectrum.
+    """
+    y = np.asarray(spectra, dtype=np.float64)
+    if how == "none":
+        return y.copy()
+    if how == "sum":
+        scale = y.sum(axis=1, keepdims=True)
+    elif how == "max":
+        scale = np.abs(y).max(axis=1, keepdims=True)
+    elif how == "vector":
+        scale = np.sqrt(np.einsum("ij,ij->i", y, y))[:, None]
+    else:
+        raise ValueError(f"how: unknown normalisation {how!r} (none, sum, max, vector)")
+    return np.divide(y, scale, out=np.zeros_like(y), where=scale > 0)
+
+
+class Preprocessor:
+    """The preprocessing pipeline for spectra on ``axis`` (one object per input axis).
+
+    Build once (it precomputes the resampling, polynomial and pybaselines setup) and call
+    ``apply`` for map spectra and observations alike. ``output_axis`` is the result's axis.
+    """
+
+    def __init__(self, params: PreprocessingParams, axis: SpectralAxis) -> None:
+        self.params = params
+        self.axis = axis
+        self.output_axis = params.resample.axis() if params.resample else axis
+        self._baseline = _BaselineRemover(params.baseline, self.output_axis)
+
+    def apply(self, spectra: np.ndarray) -> np.ndarray:
+        """spectra : (k, axis.n) or (axis.n,) -> new array (k, output_axis.n) or (output_axis.n,).
+
+        Never mutates the input. Raises ValueError for a wrong shape or NaN/inf values.
+        """
+        y, was_1d = as_spectra(spectra, self.axis.n)
+        p = self.params
+        if p.resample is not None:
+            y = resample(y, self.axis, self.output_axis)
+        if p.despike.enabled:
+            y = despike(y, p.despike)
+        y = y - self._baseline(y)
+        if p.clip_negative:
+            y = np.maximum(y, 0.0)
+        y = normalise(y, p.normalise)
+        return y[0] if was_1d else y
+
+
+class _BaselineRemover:
+    """Baseline estimate for (k, n) rows on one axis, with the per-axis setup done once."""
+
+    def __init__(self, params: BaselineParams, axis: SpectralAxis) -> None:
+        self.params = params
+        self.n = axis.n
+        if params.method == "modpoly":
+            x = axis.wavenumbers
+            u = 2.0 * (x - x[0]) / (x[-1] - x[0]) - 1.0  # pybaselines maps x onto [-1, 1]
+            self._vander = np.polynomial.polynomial.polyvander(u, params.poly_order)
+            self._pinv = np.linalg.pinv(self._vander)
+        elif params.method in ("asls", "airpls", "snip"):
+            from pybaselines import Baseline
+
+            self._pyb = Baseline(axis.wavenumbers, check_finite=False, assume_sorted=True)
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        m = self.params.method
+        if m == "none":
+            return np.zeros_like(y)
+        if m == "modpoly":
+            return self._modpoly(y)
+        return np.array([self._one_row(r) for r in y]).reshape(y.shape)
+
+    def _one_row(self, row: np.ndarray) -> np.ndarray:
+        p = self.params
+        if p.method == "asls":
+            return self._pyb.asls(row, lam=p.lam, p=p.p, max_iter=p.max_iter, tol=p.tol)[0]
+        if p.method == "airpls":
+            return self._pyb.airpls(row, lam=p.lam, max_iter=p.max_iter, tol=p.tol)[0]
+        return self._pyb.snip(row, max_half_window=p.half_window)[0]
+
+    def _modpoly(self, y: np.ndarray) -> np.ndarray:
+        """Modified polyfit (Lieber 2003): refit to min(y, fit) until the fit settles."""
+        p = self.params
+        work = y.copy()
+        base = (work @ self._pinv.T) @ self._vander.T
+        active = np.arange(y.shape[0])
+        for _ in range(p.max_iter):
+            cur = np.minimum(work[active], base[active])
+            work[active] = cur
+            new = (cur @ self._pinv.T) @ self._vander.T
+            change = _row_norm(new - base[active]) / np.maximum(_row_norm(base[active]), 1e-300)
+            base[active] = new
+            active = active[change >= p.tol]
+            if active.size == 0:
+                break
+        return base
+
+
+def _row_norm(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
