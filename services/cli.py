@@ -7,13 +7,21 @@ never imports what the localiser host needs (scipy, rerun). Each module provides
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
-import sys
+import os
 
-from raspectloc_common import __version__
-from raspectloc_common.errors import RaSpectLocError
+# The filter's matrix products are small (hundreds x hundreds); OpenBLAS's worker threads cost
+# more than they give on a shared 2-core machine (benchmarks/reports/2026-12-14-similarity.md:
+# 8 ms instead of 0.7 ms). Set before numpy is first imported; an explicit setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+from raspectloc_common import __version__  # noqa: E402
+from raspectloc_common.errors import RaSpectLocError  # noqa: E402
 
 # name -> (module, one-line help). Order is the order shown in --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -67,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv[1:])
     try:
         return int(module.run(args) or 0)
+    except BrokenPipeError:
+        # Output piped into e.g. `head`: not an error of ours; silence the flush at exit.
+        sys.stderr.close()
+        return 0
     except RaSpectLocError as err:
         print(f"raspectloc {argv[0]}: error: {err}", file=sys.stderr)
         return err.exit_status

@@ -81,7 +81,7 @@ class MaterialMcl:
         grid_map: MaterialMap,
         params: FilterParams,
         preprocessor: Preprocessor,
-        seed: int = 0,
+        seed: int | np.random.SeedSequence = 0,
     ):
         self.map = grid_map
         self.params = params

@@ -1,0 +1,203 @@
+"""Offline localisation runs: a simulated scenario through the filter, scored against the truth.
+
+This is the fast, deterministic path for tests and benchmarks (``raspectloc localise``). The
+filter is fed exactly as the localiser service feeds it: odometry samples up to each scan's
+last reading, then the scan. Scans the filter's update gate would skip are never synthesised
+(scan i's noise depends only on (seed, i), so skipping them changes nothing), and the time
+spent synthesising is counted apart from the filter's own time.
+
+Random streams (all from ``SeedSequence(seed, spawn_key=...)``): the scenario uses keys 0-2,
+the initial-pose offset key 3, the filter key 4.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from raspectloc_common import __version__
+from raspectloc_common.config import from_mapping, to_mapping
+from raspectloc_common.errors import ConfigError, TrajectoryError
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl.filter import MaterialMcl, Scan
+from raspectloc_common.mcl.params import FilterParams
+from raspectloc_common.metrics import ate, rpe
+from raspectloc_common.sim.presets import SimPreset
+from raspectloc_common.sim.scenario import Scenario
+from raspectloc_common.spectra import PreprocessingParams, Preprocessor
+from raspectloc_common.trajectory import Trajectory
+
+_INIT_STREAM, _FILTER_STREAM = 3, 4
+_MOTION_KEYS = ("alpha1", "alpha2", "alpha3", "alpha4")
+
+
+@dataclass(frozen=True)
+class InitialPose:
+    """How the filter starts: ``sigma`` (3,) [m, m, rad] around an offset truth, or global."""
+
+    sigma: tuple[float, float, float] | None = (2.0, 2.0, 2.0)
+    """None: global localisation (uniform over free space)."""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """An offline run: the estimate at every filter update and the JSON-ready report."""
+
+    estimate: Trajectory
+    report: dict[str, Any]
+    errors: np.ndarray
+    """Unaligned position error [m] at each update (against the interpolated truth)."""
+
+
+def filter_params_for(preset: SimPreset, **overrides: Any) -> FilterParams:
+    """FilterParams from the preset's ``filter`` section, its probe range, then ``overrides``.
+
+    The preset section may give alpha1..alpha4 flat (they go to ``motion``).
+    """
+    section = dict(preset.filter)
+    motion = {k: section.pop(k) for k in _MOTION_KEYS if k in section}
+    base = from_mapping(FilterParams, section, f"preset {preset.name}: filter")
+    if motion:
+        base = replace(base, motion=from_mapping(type(base.motion), motion, f"preset {preset.name}: filter"))
+    base = replace(base, max_range=preset.probe.max_range_m)
+    known = {f.name for f in fields(FilterParams)}
+    for key in overrides:
+        if key not in known:
+            raise ConfigError(f"filter override: unknown key {key!r}")
+    try:
+        return replace(base, **overrides)
+    except ValueError as err:
+        raise ConfigError(f"filter: {err}") from err
+
+
+def check_truth(truth: Trajectory, grid_map: MaterialMap, source: str) -> None:
+    """A truth the map cannot hold is an error naming the file and the first bad pose."""
+    if len(truth) < 2:
+        raise TrajectoryError(f"{source}: needs at least 2 poses, got {len(truth)}")
+    cells = grid_map.world_to_cell(truth.poses[:, :2])
+    inside = grid_map.in_bounds(cells)
+    if not inside.all():
+        i = int(np.argmin(inside))
+        raise TrajectoryError(
+            f"{source}: pose {i} (t={truth.stamps[i]:.3f}, x={truth.poses[i, 0]:.3f}, "
+            f"y={truth.poses[i, 1]:.3f}) lies outside the map"
+        )
+    free = grid_map.is_free_at(truth.poses[:, :2])
+    if free.mean() < 0.95:
+        raise TrajectoryError(
+            f"{source}: only {100 * free.mean():.1f} % of poses lie in free cells of the map "
+            "(expected at least 95 %): is it the right map or frame?"
+        )
+
+
+def run_scenario(
+    scenario: Scenario,
+    params: FilterParams,
+    preprocessing: PreprocessingParams,
+    init: InitialPose,
+    progress: Callable[[int, int], None] | None = None,
+    scenario_build_s: float = 0.0,
+) -> RunResult:
+    """Run the filter over ``scenario`` and score it; ``progress(done, total)`` per scan.
+
+    ``scenario_build_s``: the caller's time to build the scenario, added to the simulation time.
+    """
+    seed = scenario.seed
+    t0 = time.perf_counter()
+    preprocessor = Preprocessor(preprocessing, scenario.map.axis)
+    mcl = MaterialMcl(scenario.map, params, preprocessor, np.random.SeedSequence(seed, spawn_key=(_FILTER_STREAM,)))
+    setup_s = time.perf_counter() - t0
+    truth = scenario.truth
+    if init.sigma is None:
+        mcl.initialise_global()
+        start = None
+    else:
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_INIT_STREAM,)))
+        start = truth.poses[0] + rng.standard_normal(3) * np.asarray(init.sigma)
+        mcl.initialise_gaussian(start, np.asarray(init.sigma))
+    odom = scenario.odometry
+    schedule = scenario.schedule
+    stamps, poses, stds = [], [], []
+    sim_s = filter_s = 0.0
+    fed = 0
+    total = len(schedule)
+    for i in range(total):
+        t_end = float(schedule.stamps[i].max())
+        upto = min(int(np.searchsorted(odom.stamps, t_end, side="right")) + 1, len(odom))
+        if upto > fed:
+            mcl.add_odometry(odom.stamps[fed:upto], odom.poses[fed:upto])
+            fed = upto
+        if progress is not None:
+            progress(i + 1, total)
+        if not mcl.needs_update(t_end):
+            mcl.counters["scans"] += 1
+            mcl.counters["scans_gated"] += 1
+            continue
+        t1 = time.perf_counter()
+        readings = scenario.scan(i)
+        t2 = time.perf_counter()
+        result = mcl.process_scan(
+            Scan(readings.stamps, readings.bearings, readings.ranges, readings.spectra, readings.has_spectrum)
+        )
+        t3 = time.perf_counter()
+        sim_s += t2 - t1
+        filter_s += t3 - t2
+        if result is not None:
+            stamps.append(result.stamp)
+            poses.append(result.estimate.pose)
+            stds.append(result.estimate.position_std)
+    if not stamps:
+        raise TrajectoryError(f"{truth.name}: the robot never moved enough for a filter update")
+    estimate = Trajectory(np.array(stamps), np.array(poses), f"estimate({truth.name})")
+    errors = np.hypot(*(estimate.poses[:, :2] - truth.interpolate(estimate.stamps).poses[:, :2]).T)
+    report = {
+        "software": {"raspectloc": __version__},
+        "seed": seed,
+        "truth": {"name": truth.name, "poses": len(truth), "duration_s": truth.duration,
+                  "path_length_m": truth.path_length()},
+        "map": str(scenario.map.source) if scenario.map.source else None,
+        "preset": scenario.preset.report(),
+        "scenario": scenario.report(),
+        "filter": to_mapping(params),
+        "preprocessing": to_mapping(preprocessing),
+        "init": {"mode": "global" if init.sigma is None else "gaussian",
+                 "sigma": None if init.sigma is None else list(init.sigma),
+                 "start": None if start is None else start.tolist()},
+        "metrics": _metrics(truth, estimate),
+        "updates": int(mcl.counters["updates"]),
+        "final_error_m": float(errors[-1]),
+        "counters": dict(mcl.counters),
+        "timing": {
+            "filter_wall_s": filter_s,
+            "filter_setup_s": setup_s,
+            "simulation_wall_s": sim_s + scenario_build_s,
+            "real_time_s": truth.duration,
+            "real_time_factor": truth.duration / filter_s if filter_s > 0 else None,
+            "filter_breakdown_s": dict(mcl.timing),
+            "panorama_cells": mcl.cache.cells_filled,
+            "panorama_bytes": mcl.cache.nbytes,
+        },
+    }  # fmt: skip
+    return RunResult(estimate, report, errors)
+
+
+def _metrics(truth: Trajectory, estimate: Trajectory) -> dict[str, Any]:
+    # The truth is known continuously here, so it is interpolated at the estimate's stamps
+    # rather than associated by nearest stamp (which would drop or shift pairs).
+    truth = truth.interpolate(estimate.stamps)
+    out: dict[str, Any] = {"ate": ate(truth, estimate).to_dict()}
+    try:
+        out["ate_aligned"] = ate(truth, estimate, align=True).to_dict()
+    except ValueError as err:
+        out["ate_aligned"] = None
+        out["ate_aligned_note"] = str(err)
+    try:
+        out["rpe"] = rpe(truth, estimate, delta=1.0, unit="m").to_dict()
+    except ValueError as err:
+        out["rpe"] = None
+        out["rpe_note"] = str(err)
+    return out

@@ -1,0 +1,136 @@
+"""Run the localiser offline over a simulated scenario.
+
+Simulates odometry and probe readings along a ground-truth trajectory (TUM) with a named
+preset, runs the particle filter, writes the estimate at every filter update (TUM) and a JSON
+report: the preset's and the filter's parameters, ATE/RPE against the truth, the update count,
+and the filter's own wall time apart from the simulation's.
+
+Example (the paper's setting, materials only):
+  raspectloc localise --map maps/cvssp --truth tour0.tum --preset paper --seed 0 \\
+      --particles 1000 --function modl2 --eps-range 0 --eps-material 1 \\
+      --init-sigma 2 2 2 --out est.tum --report report.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from raspectloc_common.config import from_mapping, load_yaml
+from raspectloc_common.errors import ConfigError
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl.resampling import KldParams
+from raspectloc_common.similarity import FUNCTIONS
+from raspectloc_common.spectra import PreprocessingParams
+
+from services.tools._progress import progress_reporter
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from raspectloc_common.sim.presets import preset_names
+
+    parser.add_argument("--map", required=True, type=Path, help="material map folder")
+    parser.add_argument("--truth", required=True, type=Path, help="ground-truth trajectory (TUM)")
+    parser.add_argument(
+        "--preset", default="paper", help=f"simulation preset: {', '.join(preset_names())} or a YAML file"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    parser.add_argument("--particles", type=int, default=1000, help="fixed particle count (default 1000)")
+    parser.add_argument("--kld", action="store_true", help="adaptive particle count (KLD sampling)")
+    parser.add_argument("--min-particles", type=int, default=500, help="KLD lower bound (default 500)")
+    parser.add_argument("--max-particles", type=int, default=None, help="KLD upper bound (default --particles)")
+    parser.add_argument("--function", default="modl2", choices=FUNCTIONS, help="spectral similarity (default modl2)")
+    parser.add_argument("--eps-range", type=float, default=0.0, help="weight of the range model (default 0)")
+    parser.add_argument("--eps-material", type=float, default=1.0, help="weight of the material model (default 1)")
+    parser.add_argument("--ranges", action="store_true", help="simulate ranges even when --eps-range is 0")
+    parser.add_argument("--range-model", choices=("likelihood_field", "beam"), default=None)
+    parser.add_argument("--material-model", choices=("beam", "likelihood_field"), default=None)
+    parser.add_argument("--combination", choices=("tempered_product", "sum_of_cubes"), default=None)
+    init = parser.add_mutually_exclusive_group()
+    init.add_argument(
+        "--init-sigma", nargs=3, type=float, metavar=("SX", "SY", "SYAW"), default=(2.0, 2.0, 2.0),
+        help="coarse start: truth's first pose plus a seeded offset with these sigmas [m m rad] (default 2 2 2)",
+    )  # fmt: skip
+    init.add_argument("--init", choices=("global",), help="global localisation (uniform over free space)")
+    parser.add_argument("--filter-config", type=Path, help="YAML with FilterParams fields to override")
+    parser.add_argument("--preprocessing", type=Path, help="YAML with PreprocessingParams (default pipeline)")
+    parser.add_argument("--out", type=Path, help="write the estimate here (TUM)")
+    parser.add_argument("--report", type=Path, help="write the JSON report here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from raspectloc_common.experiment import InitialPose, check_truth, filter_params_for, run_scenario
+    from raspectloc_common.sim.presets import load_preset
+    from raspectloc_common.sim.scenario import Scenario
+    from raspectloc_common.trajectory import read_tum, write_tum
+
+    if args.particles < 1:
+        raise ConfigError(f"--particles: must be a positive count, got {args.particles}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
+    grid_map = MaterialMap.load(args.map)
+    truth = read_tum(args.truth)
+    check_truth(truth, grid_map, str(args.truth))
+    preset = load_preset(args.preset)
+    overrides = _filter_overrides(args)
+    params = filter_params_for(preset, **overrides)
+    preprocessing = (
+        from_mapping(PreprocessingParams, load_yaml(args.preprocessing), str(args.preprocessing))
+        if args.preprocessing
+        else PreprocessingParams()
+    )
+    with_ranges = args.ranges or params.uses_range
+    t0 = time.perf_counter()
+    scenario = Scenario.build(grid_map, truth, preset, args.seed, with_ranges=with_ranges)
+    build_s = time.perf_counter() - t0
+    init = InitialPose(sigma=None if args.init == "global" else tuple(args.init_sigma))
+    with progress_reporter("localising", enabled=not args.quiet) as progress:
+        result = run_scenario(scenario, params, preprocessing, init, progress, scenario_build_s=build_s)
+    result.report["command"] = " ".join(["raspectloc", "localise", *sys.argv[2:]]) if sys.argv else None
+    if args.out:
+        write_tum(args.out, result.estimate)
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(result.report, indent=2, default=float) + "\n")
+    _print_summary(result.report)
+    return 0
+
+
+def _filter_overrides(args: argparse.Namespace) -> dict:
+    overrides: dict = {}
+    if args.filter_config:
+        data = load_yaml(args.filter_config) or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"{args.filter_config}: expected a mapping of FilterParams fields")
+        from raspectloc_common.mcl.params import FilterParams
+
+        parsed = from_mapping(FilterParams, data, str(args.filter_config))
+        overrides.update({k: getattr(parsed, k) for k in data})
+    overrides.update(
+        particles=args.particles, function=args.function,
+        eps_range=args.eps_range, eps_material=args.eps_material,
+    )  # fmt: skip
+    for flag, key in (("range_model", "range_model"), ("material_model", "material_model"),
+                      ("combination", "combination")):  # fmt: skip
+        if getattr(args, flag) is not None:
+            overrides[key] = getattr(args, flag)
+    if args.kld:
+        overrides["kld"] = KldParams(
+            min_particles=args.min_particles, max_particles=args.max_particles or args.particles
+        )
+    return overrides
+
+
+def _print_summary(report: dict) -> None:
+    ate = report["metrics"]["ate"]["translation_m"]
+    timing = report["timing"]
+    print(
+        f"updates {report['updates']}  ATE rmse {ate['rmse']:.4f} m  mean {ate['mean']:.4f} m  "
+        f"max {ate['max']:.4f} m  final {report['final_error_m']:.4f} m\n"
+        f"filter {timing['filter_wall_s']:.2f} s for {timing['real_time_s']:.1f} s of data "
+        f"({timing['real_time_factor']:.0f}x real time); simulation {timing['simulation_wall_s']:.2f} s"
+    )
