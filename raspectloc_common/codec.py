@@ -1,0 +1,377 @@
+"""Versioned msgpack codec for ``raspectloc_common.messages``.
+
+Wire format (one msgpack map, string keys)::
+
+    {"type": "<TypeName>",
+     "header": {"v": <schema version>, "seq": int, "stamp_ns": int, "frame": str},
+     "body": {<field>: <value>, ...}}
+
+Values: int, float (ints accepted for floats), bool, str, nil for an absent optional; a pose
+as ``[x, y, yaw]``, a twist as ``[vx, vy, wz]``; counters as a map str -> number; a numpy array
+as ``{"dtype": "<f8", "shape": [..], "data": <bin, little-endian, C order>}`` with dtypes from
+a per-field whitelist (``<f4``, ``<f8``, ``<i8``, ``|b1``); a spectral axis as its float64
+wavenumbers array.
+
+Decoding trusts nothing: the payload size is checked against the type's ``MAX_BYTES`` before
+msgpack runs, msgpack runs with strict limits, every map must hold exactly the expected keys,
+every value its expected wire type, and the message is then built through its validating
+constructor (shapes, finiteness). Any failure raises ``CodecError`` naming the type, the field,
+what was expected and what came; no other exception escapes :func:`decode`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+
+from raspectloc_common import messages as m
+from raspectloc_common.errors import CodecError
+from raspectloc_common.spectra import SpectralAxis
+
+T = TypeVar("T", bound=m.Message)
+
+MAX_STR_LEN = 64 * 1024
+MAX_ARRAY_LEN = 16  # msgpack arrays hold poses and shapes only; bulk data travels as bin
+MAX_MAP_LEN = 2 * m.MAX_COUNTERS
+MAX_PAYLOAD_BYTES = max(t.MAX_BYTES for t in m.MESSAGE_TYPES.values())
+
+_ENCODING_RE = re.compile(r"application/msgpack;raspectloc\.([A-Za-z0-9_]+)/(\d+)")
+
+
+def _fail(where: str, expected: str, got: Any) -> CodecError:
+    """Error for a wire value ``got`` (described by type and a short repr)."""
+    return _fail_text(where, expected, f"{type(got).__name__} {_short(got)}")
+
+
+def _fail_text(where: str, expected: str, got: str) -> CodecError:
+    return CodecError(f"{where}: expected {expected}, got {got}")
+
+
+def _short(value: Any) -> str:
+    # Describe containers by size: a rejected payload may be megabytes long.
+    if isinstance(value, bytes | bytearray):
+        return f"of {len(value)} bytes"
+    if isinstance(value, dict):
+        keys = sorted(map(str, value))
+        return f"with keys {keys[:8]}{' ...' if len(keys) > 8 else ''}"
+    if isinstance(value, list | str) and len(value) > 40:
+        return f"of length {len(value)}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_num(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+# ---------------------------------------------------------------- field kinds
+# Each kind is a pair (encode, decode): encode maps a message value to plain msgpack data,
+# decode checks the wire value's type and returns what the message constructor takes.
+
+Kind = tuple[Callable[[Any], Any], Callable[[Any, str], Any]]
+
+
+def _scalar(check: Callable[[Any], bool], expected: str, conv: Callable[[Any], Any]) -> Kind:
+    def decode(value: Any, where: str) -> Any:
+        if not check(value):
+            raise _fail(where, expected, value)
+        return conv(value)
+
+    return (lambda v: v), decode
+
+
+INT = _scalar(_is_int, "an integer", int)
+FLOAT = _scalar(_is_num, "a number", float)
+BOOL = _scalar(lambda v: isinstance(v, bool), "true or false", bool)
+STR = _scalar(lambda v: isinstance(v, str), "a string", str)
+
+
+def _triple(cls: type, names: tuple[str, str, str]) -> Kind:
+    def decode(value: Any, where: str) -> Any:
+        if not (isinstance(value, list) and len(value) == 3 and all(map(_is_num, value))):
+            raise _fail(where, f"a list of 3 numbers {list(names)}", value)
+        return cls(*(float(v) for v in value))
+
+    return (lambda v: [getattr(v, n) for n in names]), decode
+
+
+POSE = _triple(m.Pose2D, ("x", "y", "yaw"))
+TWIST = _triple(m.Twist2D, ("vx", "vy", "wz"))
+
+
+def optional(kind: Kind) -> Kind:
+    enc, dec = kind
+    return (lambda v: None if v is None else enc(v)), (
+        lambda v, where: None if v is None else dec(v, where)
+    )
+
+
+def _encode_array(arr: np.ndarray, allowed: tuple[str, ...]) -> dict[str, Any]:
+    little = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+    if little.dtype.str not in allowed:
+        raise CodecError(f"array dtype {arr.dtype} is not one of {', '.join(allowed)}")
+    return {"dtype": little.dtype.str, "shape": list(little.shape), "data": little.tobytes()}
+
+
+def _decode_array(value: Any, where: str, allowed: tuple[str, ...], ndim: int) -> np.ndarray:
+    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+        raise _fail(where, "an array map with keys dtype, shape, data", value)
+    dtype, shape, data = value["dtype"], value["shape"], value["data"]
+    if dtype not in allowed:
+        raise _fail(f"{where}.dtype", f"one of {', '.join(allowed)}", dtype)
+    if not (
+        isinstance(shape, list) and len(shape) == ndim and all(_is_int(s) and s >= 0 for s in shape)
+    ):
+        raise _fail(f"{where}.shape", f"a list of {ndim} non-negative integers", shape)
+    if not isinstance(data, bytes):
+        raise _fail(f"{where}.data", "binary data", data)
+    item = np.dtype(dtype).itemsize
+    if math.prod(shape) * item != len(data):
+        raise _fail_text(
+            f"{where}.data",
+            f"{math.prod(shape) * item} bytes for shape {shape} {dtype}",
+            f"{len(data)} bytes",
+        )
+    arr = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(shape)
+    if arr.dtype.kind == "b" and arr.size and int(arr.view(np.uint8).max()) > 1:
+        raise _fail_text(where, "bool bytes 0 or 1", f"byte {int(arr.view(np.uint8).max())}")
+    return arr
+
+
+def array(allowed: tuple[str, ...], ndim: int) -> Kind:
+    return (lambda v: _encode_array(v, allowed)), (lambda v, w: _decode_array(v, w, allowed, ndim))
+
+
+def _decode_axis(value: Any, where: str) -> SpectralAxis:
+    wn = _decode_array(value, where, ("<f8",), 1)
+    try:
+        return SpectralAxis(wn)
+    except ValueError as err:
+        raise CodecError(f"{where}: {err}") from err
+
+
+AXIS: Kind = (lambda v: _encode_array(v.wavenumbers, ("<f8",)), _decode_axis)
+
+
+def _decode_counters(value: Any, where: str) -> dict[str, int | float]:
+    if not isinstance(value, dict):
+        raise _fail(where, "a map of name -> number", value)
+    for key, number in value.items():
+        if not isinstance(key, str):
+            raise _fail(f"{where} key", "a string", key)
+        if not _is_num(number):
+            raise _fail(f"{where}[{key!r}]", "a number", number)
+    return dict(value)
+
+
+COUNTERS: Kind = (dict, _decode_counters)
+COV = array(("<f8",), 2)
+FLOATS = ("<f4", "<f8")
+
+_BODIES: dict[type, dict[str, Kind]] = {
+    m.ProbeScan: {
+        "stamps_ns": array(("<i8",), 1),
+        "bearings": array(("<f8",), 1),
+        "ranges": array(("<f8",), 1),
+        "spectra": array(FLOATS, 2),
+        "has_spectrum": array(("|b1",), 1),
+        "axis": AXIS,
+        "integration_time_s": FLOAT,
+        "laser_power_mw": FLOAT,
+        "probe_id": STR,
+    },
+    m.Odometry: {"pose": POSE, "twist": optional(TWIST), "covariance": optional(COV)},
+    m.Truth: {"pose": POSE},
+    m.Clock: {"sim_time_ns": INT},
+    m.PoseEstimate: {
+        "pose": POSE,
+        "covariance": COV,
+        "particle_count": INT,
+        "converged": BOOL,
+        "update_stamp_ns": INT,
+    },
+    m.ParticleCloud: {"poses": array(FLOATS, 2), "weights": array(FLOATS, 1)},
+    m.Diagnostics: {"service": STR, "counters": COUNTERS},
+    m.SetPoseRequest: {"pose": POSE, "covariance": COV},
+    m.GlobalLocaliseRequest: {},
+    m.StatusRequest: {},
+    m.StatusReply: {
+        "service": STR,
+        "state": STR,
+        "converged": BOOL,
+        "pose": optional(POSE),
+        "counters": COUNTERS,
+    },
+    m.ProbeConfigRequest: {
+        "integration_time_s": optional(FLOAT),
+        "laser_power_mw": optional(FLOAT),
+    },
+    m.ProbeConfigReply: {"probe_id": STR, "integration_time_s": FLOAT, "laser_power_mw": FLOAT},
+    m.Ack: {"message": STR},
+    m.ErrorReply: {"code": STR, "message": STR},
+}
+_HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
+
+
+def body_fields(cls: type[m.Message]) -> tuple[str, ...]:
+    """Names of the body fields of message type ``cls`` on the wire."""
+    return tuple(_BODIES[cls])
+
+
+# ---------------------------------------------------------------- public API
+
+
+def encode(msg: m.Message) -> bytes:
+    """Serialise ``msg``; ``CodecError`` if it is not a message or exceeds its MAX_BYTES."""
+    cls = type(msg)
+    spec = _BODIES.get(cls)
+    if spec is None:
+        raise CodecError(f"encode: expected a raspectloc message, got {cls.__name__}")
+    h = msg.header
+    header = {"v": cls.VERSION, "seq": h.seq, "stamp_ns": h.stamp_ns, "frame": h.frame}
+    body = {name: enc(getattr(msg, name)) for name, (enc, _dec) in spec.items()}
+    data = msgpack.packb({"type": cls.TYPE_NAME, "header": header, "body": body}, use_bin_type=True)
+    if len(data) > cls.MAX_BYTES:
+        raise CodecError(
+            f"{cls.TYPE_NAME}: encoded size {len(data)} bytes exceeds the limit of {cls.MAX_BYTES}"
+        )
+    return data
+
+
+def decode(
+    data: bytes | bytearray | memoryview, expected_type: type[m.Message] | None = None
+) -> m.Message:
+    """Parse and validate a payload; ``expected_type`` (if given) must match its type.
+
+    Raises ``CodecError`` on any failure (and nothing else).
+    """
+    if expected_type is not None and expected_type not in _BODIES:
+        raise CodecError(
+            f"decode: expected_type {expected_type!r} is not a raspectloc message type"
+        )
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise _fail("payload", "bytes", data)
+    limit = expected_type.MAX_BYTES if expected_type is not None else MAX_PAYLOAD_BYTES
+    name = expected_type.TYPE_NAME if expected_type is not None else "payload"
+    size = memoryview(data).nbytes
+    if size > limit:
+        raise CodecError(
+            f"{name}: payload of {size} bytes exceeds the limit of {limit} (refused before decoding)"
+        )
+    try:
+        return _decode(data, expected_type, size)
+    except CodecError:
+        raise
+    except Exception as err:  # safety net: the contract is "CodecError only"; keep the cause
+        raise CodecError(f"{name}: payload rejected ({type(err).__name__}: {err})") from err
+
+
+def decode_as(cls: type[T], data: bytes | bytearray | memoryview) -> T:
+    """Typed :func:`decode`: the payload must hold a ``cls`` message."""
+    return decode(data, cls)  # type: ignore[return-value]
+
+
+def encoding_of(cls: type[m.Message]) -> str:
+    """Zenoh encoding string of message type ``cls``."""
+    return cls.ENCODING
+
+
+def type_for_encoding(encoding: str) -> type[m.Message]:
+    """Message type named by a Zenoh encoding string; ``CodecError`` if unknown or a wrong version."""
+    match = _ENCODING_RE.fullmatch(str(encoding))
+    if match is None:
+        raise _fail_text(
+            "encoding", "application/msgpack;raspectloc.<Type>/<version>", repr(str(encoding))
+        )
+    cls = m.MESSAGE_TYPES.get(match.group(1))
+    if cls is None:
+        raise CodecError(f"encoding: unknown message type {match.group(1)!r}")
+    if int(match.group(2)) != cls.VERSION:
+        raise CodecError(
+            f"encoding: {cls.TYPE_NAME} version {match.group(2)} not supported (reads {cls.VERSION})"
+        )
+    return cls
+
+
+def _unpack(data: bytes | bytearray | memoryview, limit: int) -> Any:
+    try:
+        return msgpack.unpackb(
+            data,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_bin_len=limit,
+            max_str_len=MAX_STR_LEN,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
+            max_ext_len=0,
+        )
+    except Exception as err:  # msgpack raises ValueError, FormatError, StackError, ExtraData, ...
+        raise CodecError(
+            f"payload: not valid msgpack within limits ({type(err).__name__}: {err})"
+        ) from err
+
+
+def _decode(
+    data: bytes | bytearray | memoryview, expected: type[m.Message] | None, size: int
+) -> m.Message:
+    top = _unpack(data, size)
+    if not isinstance(top, dict) or set(top) != {"type", "header", "body"}:
+        raise _fail("payload", "a map with keys type, header, body", top)
+    cls = m.MESSAGE_TYPES.get(top["type"]) if isinstance(top["type"], str) else None
+    if cls is None:
+        raise _fail("payload.type", "a known message type", top["type"])
+    if expected is not None and cls is not expected:
+        raise CodecError(f"payload.type: expected {expected.TYPE_NAME}, got {cls.TYPE_NAME}")
+    if size > cls.MAX_BYTES:
+        raise CodecError(
+            f"{cls.TYPE_NAME}: payload of {size} bytes exceeds the limit of {cls.MAX_BYTES}"
+        )
+    header = _decode_header(cls, top["header"])
+    body = top["body"]
+    spec = _BODIES[cls]
+    if not isinstance(body, dict):
+        raise _fail(f"{cls.TYPE_NAME}.body", "a map", body)
+    if set(body) != set(spec):
+        missing, extra = sorted(set(spec) - set(body)), sorted(map(str, set(body) - set(spec)))
+        raise CodecError(f"{cls.TYPE_NAME}.body: missing fields {missing}, unknown fields {extra}")
+    kwargs = {
+        name: dec(body[name], f"{cls.TYPE_NAME}.{name}") for name, (_enc, dec) in spec.items()
+    }
+    try:
+        return cls(header=header, **kwargs)
+    except (ValueError, TypeError) as err:
+        raise CodecError(f"{cls.TYPE_NAME}: {err}") from err
+
+
+def _decode_header(cls: type[m.Message], value: Any) -> m.Header:
+    where = f"{cls.TYPE_NAME}.header"
+    if not isinstance(value, dict) or set(value) != _HEADER_KEYS:
+        raise _fail(where, "a map with keys v, seq, stamp_ns, frame", value)
+    if not _is_int(value["v"]):
+        raise _fail(f"{where}.v", "an integer schema version", value["v"])
+    if value["v"] != cls.VERSION:
+        raise CodecError(
+            f"{where}.v: schema version {value['v']} not supported (this build reads {cls.VERSION})"
+        )
+    for key, check, expected in (
+        ("seq", _is_int, "an integer"),
+        ("stamp_ns", _is_int, "an integer"),
+    ):
+        if not check(value[key]):
+            raise _fail(f"{where}.{key}", expected, value[key])
+    if not isinstance(value["frame"], str):
+        raise _fail(f"{where}.frame", "a string", value["frame"])
+    try:
+        return m.Header(seq=value["seq"], stamp_ns=value["stamp_ns"], frame=value["frame"])
+    except (ValueError, TypeError) as err:
+        raise CodecError(f"{where}: {err}") from err

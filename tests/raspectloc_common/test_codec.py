@@ -1,0 +1,416 @@
+"""Codec: round trips of every message type, and every kind of bad payload -> CodecError."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from raspectloc_common import codec
+from raspectloc_common import messages as m
+from raspectloc_common.errors import CodecError
+from raspectloc_common.spectra import SpectralAxis
+
+FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+TYPES = list(m.MESSAGE_TYPES.values())
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+i64 = st.integers(0, 2**63 - 1)
+names = st.text(max_size=64)
+headers = st.builds(m.Header, seq=i64, stamp_ns=i64, frame=names)
+poses = st.builds(m.Pose2D, finite, finite, finite)
+twists = st.builds(m.Twist2D, finite, finite, finite)
+counters = st.dictionaries(
+    st.text(min_size=1, max_size=64),
+    st.one_of(st.integers(-(2**63), 2**63 - 1), finite),
+    max_size=8,
+)
+
+
+@st.composite
+def covariances(draw):
+    a = draw(hnp.arrays(np.float64, (3, 3), elements=st.floats(-1e3, 1e3)))
+    return a @ a.T  # symmetric, non-negative diagonal
+
+
+@st.composite
+def scans(draw):
+    r, n = draw(st.integers(0, 5)), draw(st.integers(2, 6))
+    steps = draw(hnp.arrays(np.float64, n - 1, elements=st.floats(0.5, 50.0)))
+    axis = SpectralAxis(100.0 + np.concatenate([[0.0], np.cumsum(steps)]))
+    dtype = draw(st.sampled_from([np.float32, np.float64]))
+    width = 32 if dtype is np.float32 else 64
+    rng_elems = st.one_of(st.just(float("nan")), st.floats(0.0, 1e3))
+    return m.ProbeScan(
+        header=draw(headers),
+        stamps_ns=draw(hnp.arrays(np.int64, r, elements=i64)),
+        bearings=draw(hnp.arrays(np.float64, r, elements=finite)),
+        ranges=draw(hnp.arrays(np.float64, r, elements=rng_elems)),
+        spectra=draw(hnp.arrays(dtype, (r, n), elements=st.floats(-1e6, 1e6, width=width))),
+        has_spectrum=draw(hnp.arrays(np.bool_, r)),
+        axis=axis,
+        integration_time_s=draw(st.floats(1e-6, 100.0)),
+        laser_power_mw=draw(st.floats(0.0, 1e3)),
+        probe_id=draw(names),
+    )
+
+
+@st.composite
+def clouds(draw):
+    n = draw(st.integers(0, 8))
+    dtype = draw(st.sampled_from([np.float32, np.float64]))
+    w = 32 if dtype is np.float32 else 64
+    return m.ParticleCloud(
+        header=draw(headers),
+        poses=draw(hnp.arrays(dtype, (n, 3), elements=st.floats(-1e3, 1e3, width=w))),
+        weights=draw(hnp.arrays(dtype, n, elements=st.floats(0.0, 1.0, width=w))),
+    )
+
+
+opt_pos = st.one_of(st.none(), st.floats(1e-6, 10.0))
+STRATEGIES = {
+    m.ProbeScan: scans(),
+    m.Odometry: st.builds(
+        m.Odometry,
+        header=headers,
+        pose=poses,
+        twist=st.one_of(st.none(), twists),
+        covariance=st.one_of(st.none(), covariances()),
+    ),
+    m.Truth: st.builds(m.Truth, header=headers, pose=poses),
+    m.Clock: st.builds(m.Clock, header=headers, sim_time_ns=i64),
+    m.PoseEstimate: st.builds(
+        m.PoseEstimate,
+        header=headers,
+        pose=poses,
+        covariance=covariances(),
+        particle_count=st.integers(0, 10**6),
+        converged=st.booleans(),
+        update_stamp_ns=i64,
+    ),
+    m.ParticleCloud: clouds(),
+    m.Diagnostics: st.builds(
+        m.Diagnostics, header=headers, service=st.text(min_size=1, max_size=64), counters=counters
+    ),
+    m.SetPoseRequest: st.builds(
+        m.SetPoseRequest, header=headers, pose=poses, covariance=covariances()
+    ),
+    m.GlobalLocaliseRequest: st.builds(m.GlobalLocaliseRequest, header=headers),
+    m.StatusRequest: st.builds(m.StatusRequest, header=headers),
+    m.StatusReply: st.builds(
+        m.StatusReply,
+        header=headers,
+        service=st.just("localiser"),
+        state=st.sampled_from(["running", "global"]),
+        converged=st.booleans(),
+        pose=st.one_of(st.none(), poses),
+        counters=counters,
+    ),
+    m.ProbeConfigRequest: st.builds(
+        m.ProbeConfigRequest, header=headers, integration_time_s=opt_pos, laser_power_mw=opt_pos
+    ),
+    m.ProbeConfigReply: st.builds(
+        m.ProbeConfigReply,
+        header=headers,
+        probe_id=names,
+        integration_time_s=st.floats(1e-6, 10.0),
+        laser_power_mw=st.floats(0.0, 10.0),
+    ),
+    m.Ack: st.builds(m.Ack, header=headers, message=st.text(max_size=200)),
+    m.ErrorReply: st.builds(
+        m.ErrorReply,
+        header=headers,
+        code=st.sampled_from([m.ERR_BAD_REQUEST, m.ERR_INTERNAL]),
+        message=st.text(max_size=200),
+    ),
+}
+any_message = st.one_of(*STRATEGIES.values())
+
+
+def test_every_type_has_a_strategy_and_a_wire_spec():
+    assert set(STRATEGIES) == set(TYPES)
+    for cls in TYPES:
+        body = {f.name for f in dataclasses.fields(cls)} - {"header"}
+        assert set(codec.body_fields(cls)) == body, cls.TYPE_NAME
+
+
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.TYPE_NAME)
+@FAST
+@given(data=st.data())
+def test_round_trip(cls, data):
+    msg = data.draw(STRATEGIES[cls])
+    payload = codec.encode(msg)
+    out = codec.decode_as(cls, payload)
+    assert type(out) is cls and out == msg
+    assert codec.decode(payload) == msg
+    assert codec.encode(out) == payload  # canonical: re-encoding gives the same bytes
+
+
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.TYPE_NAME)
+@FAST
+@given(data=st.binary(max_size=300))
+def test_random_bytes_raise_codec_error(cls, data):
+    with pytest.raises(CodecError):
+        codec.decode_as(cls, data)
+
+
+@settings(max_examples=60, deadline=None)
+@given(msg=any_message, data=st.data())
+def test_truncated_payloads_raise_codec_error(msg, data):
+    payload = codec.encode(msg)
+    cut = data.draw(st.integers(0, len(payload) - 1))
+    with pytest.raises(CodecError):
+        codec.decode_as(type(msg), payload[:cut])
+    with pytest.raises(CodecError):
+        codec.decode(payload[:cut])
+
+
+@settings(max_examples=150, deadline=None)
+@given(msg=any_message, data=st.data())
+def test_corrupted_bytes_give_a_message_or_codec_error(msg, data):
+    payload = bytearray(codec.encode(msg))
+    for _ in range(data.draw(st.integers(1, 4))):
+        payload[data.draw(st.integers(0, len(payload) - 1))] = data.draw(st.integers(0, 255))
+    try:
+        out = codec.decode(bytes(payload))
+    except CodecError:
+        return
+    assert isinstance(out, m.Message)
+
+
+wire_values = st.recursive(
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-(2**64), 2**64 - 1),
+        st.floats(),
+        st.text(max_size=8),
+        st.binary(max_size=16),
+    ),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=10,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(msg=any_message, value=wire_values, data=st.data())
+def test_any_wrong_field_value_gives_a_message_or_codec_error(msg, value, data):
+    wire = msgpack.unpackb(codec.encode(msg))
+    section = data.draw(st.sampled_from(["header", "body"] if wire["body"] else ["header"]))
+    wire[section][data.draw(st.sampled_from(sorted(wire[section])))] = value
+    try:
+        packed = msgpack.packb(wire, use_bin_type=True)
+    except (OverflowError, ValueError):
+        return  # not representable in msgpack at all
+    try:
+        out = codec.decode(packed)
+    except CodecError:
+        return
+    assert type(out) is type(msg)
+
+
+def _wire(msg):
+    return msgpack.unpackb(codec.encode(msg))
+
+
+def _pack(wire):
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+def _scan(**kw):
+    args = dict(
+        stamps_ns=[1, 2],
+        bearings=[0.0, 1.0],
+        ranges=[np.nan, 2.0],
+        spectra=np.ones((2, 3)),
+        has_spectrum=[True, False],
+        axis=SpectralAxis.linear(100.0, 300.0, 3),
+        integration_time_s=0.1,
+        laser_power_mw=10.0,
+    )
+    return m.ProbeScan(**{**args, **kw})
+
+
+def test_nan_ranges_survive_and_big_endian_input_is_written_little_endian():
+    s = _scan(spectra=np.ones((2, 3), dtype=">f8"), ranges=np.array([np.nan, 2.0], dtype=">f8"))
+    out = codec.decode_as(m.ProbeScan, codec.encode(s))
+    assert np.isnan(out.ranges[0]) and out.ranges[1] == 2.0
+    assert _wire(s)["body"]["spectra"]["dtype"] == "<f8"
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "pattern"),
+    [
+        (
+            ("header", "v"),
+            2,
+            r"ProbeScan.header.v: schema version 2 not supported \(this build reads 1\)",
+        ),
+        (("header", "v"), "1", "header.v: expected an integer schema version, got str"),
+        (("header", "seq"), True, "header.seq: expected an integer, got bool"),
+        (("header", "seq"), -1, r"header.seq: expected an integer in \[0"),
+        (
+            ("body", "spectra", "dtype"),
+            "<f2",
+            "ProbeScan.spectra.dtype: expected one of <f4, <f8, got str '<f2'",
+        ),
+        (
+            ("body", "spectra", "dtype"),
+            ">f8",
+            "ProbeScan.spectra.dtype: expected one of <f4, <f8, got str '>f8'",
+        ),
+        (("body", "bearings", "dtype"), "<f4", "ProbeScan.bearings.dtype: expected one of <f8"),
+        (("body", "spectra", "shape"), [3, 2], r"ProbeScan: spectra: expected shape \(2, 3\)"),
+        (
+            ("body", "spectra", "shape"),
+            [2, 3, 1],
+            "ProbeScan.spectra.shape: expected a list of 2 non-negative",
+        ),
+        (("body", "spectra", "shape"), [2**40, 2**40], "ProbeScan.spectra.data: expected .* bytes"),
+        (
+            ("body", "spectra", "data"),
+            b"\x00" * 8,
+            "ProbeScan.spectra.data: expected 48 bytes .* got 8 bytes",
+        ),
+        (
+            ("body", "spectra", "data"),
+            np.full(6, np.nan).tobytes(),
+            "ProbeScan: spectra: expected finite values, got nan",
+        ),
+        (
+            ("body", "has_spectrum", "data"),
+            b"\x01\x02",
+            "ProbeScan.has_spectrum: expected bool bytes 0 or 1, got byte 2",
+        ),
+        (
+            ("body", "ranges", "data"),
+            np.array([np.inf, 1.0]).tobytes(),
+            "ranges: expected finite values >= 0 or NaN",
+        ),
+        (
+            ("body", "axis", "data"),
+            np.array([3.0, 2.0, 1.0]).tobytes(),
+            "ProbeScan.axis: wavenumbers: not strictly increasing",
+        ),
+        (
+            ("body", "integration_time_s"),
+            "0.1",
+            "ProbeScan.integration_time_s: expected a number, got str",
+        ),
+        (("body", "integration_time_s"), 1, None),  # an int is a valid number
+        (
+            ("body", "stamps_ns"),
+            [1, 2],
+            "ProbeScan.stamps_ns: expected an array map with keys dtype, shape, data",
+        ),
+        (("type",), "Nope", "payload.type: expected a known message type, got str 'Nope'"),
+    ],
+)
+def test_specific_rejections(path, value, pattern):
+    wire = _wire(_scan())
+    target = wire
+    for part in path[:-1]:
+        target = target[part]
+    target[path[-1]] = value
+    if pattern is None:
+        assert isinstance(codec.decode(_pack(wire)), m.ProbeScan)
+        return
+    with pytest.raises(CodecError, match=pattern):
+        codec.decode(_pack(wire))
+
+
+def test_missing_and_unknown_fields_are_named():
+    wire = _wire(m.Clock(sim_time_ns=1))
+    wire["body"]["extra"] = 1
+    del wire["body"]["sim_time_ns"]
+    with pytest.raises(
+        CodecError,
+        match=r"Clock.body: missing fields \['sim_time_ns'\], unknown fields \['extra'\]",
+    ):
+        codec.decode(_pack(wire))
+    with pytest.raises(
+        CodecError, match="payload: expected a map with keys type, header, body, got list"
+    ):
+        codec.decode(_pack([1, 2]))
+
+
+def test_wrong_type_is_refused():
+    payload = codec.encode(m.Truth(pose=m.Pose2D(1.0, 2.0, 0.5)))
+    with pytest.raises(CodecError, match="payload.type: expected Odometry, got Truth"):
+        codec.decode_as(m.Odometry, payload)
+    with pytest.raises(CodecError, match="is not a raspectloc message type"):
+        codec.decode(payload, dict)  # type: ignore[arg-type]
+
+
+def test_oversized_payload_refused_before_msgpack(monkeypatch):
+    calls = []
+    monkeypatch.setattr(codec.msgpack, "unpackb", lambda *a, **k: calls.append(1))
+    big = b"\x00" * (m.Odometry.MAX_BYTES + 1)
+    with pytest.raises(
+        CodecError,
+        match=r"Odometry: payload of 65537 bytes exceeds the limit of 65536 \(refused before decoding\)",
+    ):
+        codec.decode_as(m.Odometry, big)
+    with pytest.raises(CodecError, match="exceeds the limit"):
+        codec.decode(b"\x00" * (codec.MAX_PAYLOAD_BYTES + 1))
+    assert calls == []
+
+
+def test_per_type_limit_applies_without_expected_type():
+    cloud = m.ParticleCloud(poses=np.zeros((3000, 3)), weights=np.ones(3000))
+    payload = codec.encode(cloud)
+    wire = _wire(cloud)
+    wire["type"] = "Truth"  # a small type claiming a large payload
+    assert len(_pack(wire)) > m.Truth.MAX_BYTES
+    with pytest.raises(CodecError, match="Truth: payload of .* exceeds the limit of 65536"):
+        codec.decode(_pack(wire))
+    assert codec.decode(payload) == cloud
+
+
+def test_unpacker_limits_reject_long_lists_and_ext_types():
+    wire = _wire(m.Clock(sim_time_ns=1))
+    wire["body"]["sim_time_ns"] = list(range(1000))
+    with pytest.raises(CodecError, match="not valid msgpack within limits"):
+        codec.decode(_pack(wire))
+    ext = msgpack.packb({"type": "Clock", "header": msgpack.ExtType(5, b"x"), "body": {}})
+    with pytest.raises(CodecError, match="not valid msgpack within limits"):
+        codec.decode(ext)
+    with pytest.raises(CodecError, match="not valid msgpack"):
+        codec.decode(_pack({1: 2}))  # strict_map_key: int keys refused
+    with pytest.raises(CodecError, match="payload: expected bytes, got str"):
+        codec.decode("text")  # type: ignore[arg-type]
+
+
+def test_deeply_nested_payload_is_a_codec_error():
+    nested = b"\x91" * 100_000 + b"\xc0"  # 100k nested one-element arrays
+    with pytest.raises(CodecError):
+        codec.decode(nested)
+
+
+def test_encode_refuses_non_messages_and_oversize(monkeypatch):
+    with pytest.raises(CodecError, match="encode: expected a raspectloc message, got dict"):
+        codec.encode({"type": "Clock"})  # type: ignore[arg-type]
+    monkeypatch.setattr(m.Clock, "MAX_BYTES", 10)
+    with pytest.raises(CodecError, match="Clock: encoded size .* exceeds the limit of 10"):
+        codec.encode(m.Clock(sim_time_ns=1))
+
+
+def test_encoding_strings_round_trip():
+    for cls in TYPES:
+        assert codec.encoding_of(cls) == cls.ENCODING
+        assert codec.type_for_encoding(cls.ENCODING) is cls
+    with pytest.raises(CodecError, match="ProbeScan version 2 not supported"):
+        codec.type_for_encoding("application/msgpack;raspectloc.ProbeScan/2")
+    with pytest.raises(CodecError, match="unknown message type 'Nope'"):
+        codec.type_for_encoding("application/msgpack;raspectloc.Nope/1")
+    with pytest.raises(
+        CodecError, match="encoding: expected application/msgpack;raspectloc.*got 'zenoh/bytes'"
+    ):
+        codec.type_for_encoding("zenoh/bytes")
