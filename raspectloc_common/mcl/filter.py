@@ -32,7 +32,7 @@ from raspectloc_common.mcl.sensors import (
     RangeLikelihoodFieldModel,
     ScanGeometry,
 )
-from raspectloc_common.mcl.weighting import combine
+from raspectloc_common.mcl.weighting import combine, combine_categorical
 from raspectloc_common.similarity import Similarity
 from raspectloc_common.spectra import Preprocessor
 
@@ -206,10 +206,17 @@ class MaterialMcl:
 
     def _log_likelihood(self, obs: Observation) -> np.ndarray:
         geometry = ScanGeometry(self.poses, obs, self.cache)
-        p_range = self.range_model.probabilities(geometry) if self.range_model else None
-        p_material = self.material_model.probabilities(geometry) if self.material_model else None
         p = self.params
-        log_lik = combine(p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature)
+        if self.range_model is None and isinstance(self.material_model, MaterialBeamModel):
+            # Materials only with the beam model: a categorical model, the fast path.
+            model = self.material_model
+            log_lik = combine_categorical(
+                model.table(obs), model.categories(geometry), p.eps_material, p.combination, p.temperature
+            )
+        else:
+            p_range = self.range_model.probabilities(geometry) if self.range_model else None
+            p_material = self.material_model.probabilities(geometry) if self.material_model else None
+            log_lik = combine(p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature)
         # A particle inside an obstacle or off the map cannot be the robot.
         free = self.map.is_free_at(self.poses[:, :2])
         return np.where(free, log_lik, log_lik - 50.0)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl import _kernels
 
 NO_HIT_MM = np.iinfo(np.uint16).max
 """Stored range meaning "nothing within the cache's max range"."""
@@ -76,41 +77,58 @@ class PanoramaCache:
         slot[slot < 0] = -1
         return slot.reshape(xy.shape[:-1])
 
-    def lookup(self, slots: np.ndarray, bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Range [m] (inf = no hit) and material (-1 none) at panorama rows ``slots`` and bins.
+    def gather_material(self, slots: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """Material (-1 none, or not a free cell) at panorama rows ``slots`` and world bearings
+        ``angles``, both (N, R) (or slots (N, 1) for beams sharing the particle's cell)."""
+        return self._gather(self._material, slots, angles, fill=-1)
 
-        ``slots`` and ``bins`` broadcast together; rows -1 (not a free cell) give range 0 and
-        material -1 (the particle is inside an obstacle or off the map).
-        """
-        slots, bins = np.broadcast_arrays(slots, bins)
-        valid = slots >= 0
-        safe = np.where(valid, slots, 0)
+    def gather_range(self, slots: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """Range [m] (inf: nothing within ``max_range``; 0: not a free cell), as ``gather_material``."""
+        mm = self._gather(self._ranges_mm, slots, angles, fill=0)
+        return np.where(mm == NO_HIT_MM, np.inf, mm * 1e-3)
+
+    def _gather(self, table: np.ndarray, slots: np.ndarray, angles: np.ndarray, fill: int) -> np.ndarray:
         if self._filled == 0:
-            mm = np.zeros(slots.shape, dtype=np.uint16)
-            material = np.full(slots.shape, -1, dtype=np.int8)
-        else:
-            mm = self._ranges_mm[safe, bins]
-            material = self._material[safe, bins]
-        ranges = np.where(mm == NO_HIT_MM, np.inf, mm * 1e-3)
-        ranges = np.where(valid, ranges, 0.0)
-        material = np.where(valid, material, -1)
-        return ranges, material.astype(np.int64)
+            return np.full(np.broadcast_shapes(slots.shape, angles.shape), fill, dtype=np.int64)
+        if _kernels.available:
+            slots_full = np.ascontiguousarray(np.broadcast_to(slots, angles.shape), dtype=np.int64)
+            out = _kernels.gather_offset(table, slots_full, np.ascontiguousarray(angles), self.bin_width)
+            return np.where(slots_full >= 0, out, fill) if fill != -1 else out
+        slots_b, bins = np.broadcast_arrays(slots, self.bearing_bins(angles))
+        valid = slots_b >= 0
+        out = table[np.where(valid, slots_b, 0), bins].astype(np.int64)
+        return np.where(valid, out, fill)
 
     def _fill(self, cells: np.ndarray) -> None:
         """Cast the panoramas of ``cells`` (K, 2) (col, row), all free and not yet cast."""
         k = cells.shape[0]
         self._reserve(self._filled + k)
-        centres = self.map.cell_to_world(cells)
-        angles = np.arange(self.bins) * self.bin_width
-        origins = np.repeat(centres, self.bins, axis=0)
-        hits = self.map.cast_rays(origins, np.tile(angles, k), self.max_range)
-        mm = np.where(np.isfinite(hits.range), np.rint(hits.range * 1e3), NO_HIT_MM)
+        if _kernels.available:
+            ranges, material = self._cast_compiled(cells)
+        else:
+            centres = self.map.cell_to_world(cells)
+            angles = np.arange(self.bins) * self.bin_width
+            origins = np.repeat(centres, self.bins, axis=0)
+            hits = self.map.cast_rays(origins, np.tile(angles, k), self.max_range)
+            ranges, material = hits.range.reshape(k, self.bins), hits.material.reshape(k, self.bins)
+        mm = np.where(np.isfinite(ranges), np.rint(ranges * 1e3), NO_HIT_MM)
         rows = slice(self._filled, self._filled + k)
-        self._ranges_mm[rows] = mm.reshape(k, self.bins).astype(np.uint16)
-        self._material[rows] = hits.material.reshape(k, self.bins).astype(np.int8)
+        self._ranges_mm[rows] = mm.astype(np.uint16)
+        self._material[rows] = material.astype(np.int8)
         self._slot[cells[:, 1], cells[:, 0]] = np.arange(self._filled, self._filled + k)
         self._filled += k
         self.rays_cast += k * self.bins
+
+    def _cast_compiled(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        grid = self.map
+        ranges = np.empty((cells.shape[0], self.bins))
+        material = np.empty((cells.shape[0], self.bins), dtype=np.int64)
+        _kernels.cast_panoramas(
+            grid.occupied, grid._clearance(), grid.material_id, np.ascontiguousarray(cells, dtype=np.int64),
+            self.bins, self.max_range / grid.resolution, ranges, material,
+        )  # fmt: skip
+        ranges = np.where(ranges >= 0, ranges * grid.resolution, np.inf)
+        return ranges, material
 
     def _reserve(self, needed: int) -> None:
         capacity = self._ranges_mm.shape[0]

@@ -53,13 +53,21 @@ class ScanGeometry:
         return self.reading_poses[..., 2] + self.obs.bearings
 
     @cached_property
-    def ray_hits(self) -> tuple[np.ndarray, np.ndarray]:
-        """(N, R) range [m] (inf = none within the cache range) and material (-1 none) per beam."""
+    def slots(self) -> np.ndarray:
+        """Panorama row of each beam's origin cell: (N, 1) when readings share the pose, else (N, R)."""
         if self.obs.simultaneous:
-            slots = self.cache.slots(self.poses[:, :2])[:, None]
-        else:
-            slots = self.cache.slots(self.reading_poses[..., :2])
-        return self.cache.lookup(slots, self.cache.bearing_bins(self.beam_angles))
+            return self.cache.slots(self.poses[:, :2])[:, None]
+        return self.cache.slots(self.reading_poses[..., :2])
+
+    @cached_property
+    def ray_material(self) -> np.ndarray:
+        """(N, R) material of the first obstacle within the cache range (-1: none)."""
+        return self.cache.gather_material(self.slots, self.beam_angles)
+
+    @cached_property
+    def ray_range(self) -> np.ndarray:
+        """(N, R) range [m] to the first obstacle (inf: none within the cache range)."""
+        return self.cache.gather_range(self.slots, self.beam_angles)
 
     @cached_property
     def end_points(self) -> np.ndarray:
@@ -142,7 +150,7 @@ class RangeBeamModel:
     def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
         p = self.params
         z = geometry.obs.ranges[None, :]
-        expected = np.minimum(geometry.ray_hits[0], self.max_range)
+        expected = np.minimum(geometry.ray_range, self.max_range)
         measured = np.where(np.isfinite(z), np.minimum(z, self.max_range), self.max_range)
         prob = p.z_hit * np.exp(-0.5 * ((measured - expected) / p.sigma_hit) ** 2) / (
             p.sigma_hit * np.sqrt(2 * np.pi)
@@ -179,19 +187,28 @@ class MaterialBeamModel:
         del grid_map
         self.params = params
 
-    def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
+    def table(self, obs: Observation) -> np.ndarray:
+        """(R, M + 1): P(reading r | first obstacle of category c); c = 0 none, c = k + 1 material k.
+
+        The model is categorical: each beam's probability is one entry of this small table,
+        indexed by ``categories``; the spectra were compared with the library once per reading.
+        """
         p = self.params
-        obs = geometry.obs
-        ranges, material = geometry.ray_hits
         m = obs.material_likelihood.shape[1]
-        expected = np.where((ranges <= self.max_range) & (material >= 0), material, m)
-        # Per reading, the likelihood of what was read given each expected material, plus a
-        # last column for "nothing expected": one (R, M + 1) table, gathered per particle.
         table = np.empty((obs.count, m + 1))
-        table[:, :m] = np.where(obs.has_spectrum[:, None], obs.material_likelihood, p.p_missed)
-        table[:, m] = np.where(obs.has_spectrum, p.p_unexpected, 1.0)
-        gathered = table[np.arange(obs.count)[None, :], expected]
-        return p.z_hit * gathered + p.z_rand
+        table[:, 0] = np.where(obs.has_spectrum, p.p_unexpected, 1.0)
+        table[:, 1:] = np.where(obs.has_spectrum[:, None], obs.material_likelihood, p.p_missed)
+        return p.z_hit * table + p.z_rand
+
+    @staticmethod
+    def categories(geometry: ScanGeometry) -> np.ndarray:
+        """(N, R) table column of each beam: its first obstacle's material + 1 (0 = none)."""
+        # The cache's range is the probe's, so "no hit" already means "nothing within range".
+        return geometry.ray_material + 1
+
+    def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
+        table = self.table(geometry.obs)
+        return table[np.arange(geometry.obs.count)[None, :], self.categories(geometry)]
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from raspectloc_common.mcl import _kernels
+
 COMBINATIONS = ("tempered_product", "sum_of_cubes")
 
 
@@ -42,3 +44,24 @@ def combine(
     if combination == "tempered_product":
         return temperature * np.sum(np.log(np.maximum(p, 1e-300)), axis=1)
     raise ValueError(f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})")
+
+
+def combine_categorical(
+    table: np.ndarray, categories: np.ndarray, eps: float, combination: str, temperature: float
+) -> np.ndarray:
+    """``combine`` for a lone categorical model: P_ir = table[r, categories[i, r]].
+
+    table (R, K), categories (N, R) in 0..K-1. Same result as ``combine(None, P, 0, eps, ...)``
+    but the non-linearity is applied to the small table once, not to every (particle, beam).
+    """
+    if combination == "sum_of_cubes":
+        per_beam = (eps * table) ** 3
+    elif combination == "tempered_product":
+        per_beam = temperature * np.log(np.maximum(eps * table, 1e-300))
+    else:
+        raise ValueError(f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})")
+    if _kernels.available:
+        total = _kernels.sum_rows(np.ascontiguousarray(per_beam), np.ascontiguousarray(categories))
+    else:
+        total = per_beam[np.arange(table.shape[0])[None, :], categories].sum(axis=1)
+    return np.log1p(total) if combination == "sum_of_cubes" else total

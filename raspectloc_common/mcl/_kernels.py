@@ -1,0 +1,112 @@
+"""Compiled loops for the filter's hot path (numba), with the same results as the numpy code.
+
+- ``cast_panoramas``: exact first-hit grid traversal (Amanatides & Woo 1987) from cell centres
+  at B bearings, jumping through free space on the clearance field as ``raycast.cast_grid``
+  does; fills ``PanoramaCache`` rows.
+- ``gather_offset``: the panorama entry under each particle's beam.
+- ``sum_rows``: sum over readings r of ``table[r, category[i, r]]``: the log-likelihood (or sum
+  of cubes) of a categorical sensor model.
+
+Why: per update the filter touches 1,000 particles x 361 beams; numpy's fancy indexing builds
+several (N, R) temporaries for that, and each new cell needs 360 rays cast. Measured in
+benchmarks/reports/2026-12-14-engine-speed.md. ``available`` is False without numba; callers
+then use their numpy paths (tests check that both agree).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is part of the "all" extra
+    numba = None
+
+available = numba is not None
+
+_SQRT2 = math.sqrt(2.0)
+_JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
+
+if numba is not None:
+
+    @numba.njit(cache=True)
+    def _cast_one(occupied, clearance, x, y, dx, dy, max_cells):
+        """Entry distance [cells] and (col, row) of the first occupied cell, or (-1, -1, -1)."""
+        h, w = occupied.shape
+        sx = 1 if dx > 0 else -1
+        sy = 1 if dy > 0 else -1
+        t = 0.0
+        ix = int(math.floor(x))
+        iy = int(math.floor(y))
+        while True:
+            if ix < 0 or iy < 0 or ix >= w or iy >= h:
+                return -1.0, -1, -1
+            if occupied[iy, ix]:
+                return t, ix, iy
+            jump = clearance[iy, ix] - _SQRT2 - _JUMP_MARGIN
+            if jump >= 1.0:
+                # Every point within `jump` of this cell is free: skip ahead, then find the cell.
+                t += jump
+                if t > max_cells:
+                    return -1.0, -1, -1
+                ix = int(math.floor(x + t * dx))
+                iy = int(math.floor(y + t * dy))
+                continue
+            tx = ((ix + (sx > 0)) - x) / dx if dx != 0.0 else math.inf
+            ty = ((iy + (sy > 0)) - y) / dy if dy != 0.0 else math.inf
+            if tx < ty:
+                t = tx
+                ix += sx
+            elif ty < tx:
+                t = ty
+                iy += sy
+            else:  # through a corner: both indices step (the side cells are not touched)
+                t = tx
+                ix += sx
+                iy += sy
+            if t > max_cells:
+                return -1.0, -1, -1
+
+    @numba.njit(cache=True, parallel=False)
+    def cast_panoramas(occupied, clearance, material_id, cells, bins, max_cells, ranges_out, material_out):
+        """Cast ``bins`` rays from the centre of each cell (K, 2) (col, row).
+
+        ranges_out (K, bins) float64 [cells], -1 for no hit; material_out (K, bins) int.
+        """
+        step = 2.0 * math.pi / bins
+        for k in range(cells.shape[0]):
+            x = cells[k, 0] + 0.5
+            y = cells[k, 1] + 0.5
+            for b in range(bins):
+                a = b * step
+                t, ix, iy = _cast_one(occupied, clearance, x, y, math.cos(a), math.sin(a), max_cells)
+                ranges_out[k, b] = t
+                material_out[k, b] = material_id[iy, ix] if ix >= 0 else -1
+
+    @numba.njit(cache=True)
+    def gather_offset(table, slots, angles, bin_width):
+        """out[i, r] = table[slots[i, r], bin(angles[i, r])]; slot -1 -> -1."""
+        n, r_count, bins = slots.shape[0], slots.shape[1], table.shape[1]
+        out = np.empty((n, r_count), dtype=np.int64)
+        for i in range(n):
+            for r in range(r_count):
+                s = slots[i, r]
+                if s < 0:
+                    out[i, r] = -1
+                else:
+                    out[i, r] = table[s, int(np.rint(angles[i, r] / bin_width)) % bins]
+        return out
+
+    @numba.njit(cache=True)
+    def sum_rows(table, category):
+        """out[i] = sum_r table[r, category[i, r]]; table (R, K), category (N, R) in 0..K-1."""
+        n, r_count = category.shape
+        out = np.zeros(n)
+        for i in range(n):
+            acc = 0.0
+            for r in range(r_count):
+                acc += table[r, category[i, r]]
+            out[i] = acc
+        return out
