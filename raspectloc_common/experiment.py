@@ -62,7 +62,9 @@ def filter_params_for(preset: SimPreset, **overrides: Any) -> FilterParams:
     motion = {k: section.pop(k) for k in _MOTION_KEYS if k in section}
     base = from_mapping(FilterParams, section, f"preset {preset.name}: filter")
     if motion:
-        base = replace(base, motion=from_mapping(type(base.motion), motion, f"preset {preset.name}: filter"))
+        base = replace(
+            base, motion=from_mapping(type(base.motion), motion, f"preset {preset.name}: filter")
+        )
     base = replace(base, max_range=preset.probe.max_range_m)
     known = {f.name for f in fields(FilterParams)}
     for key in overrides:
@@ -109,7 +111,12 @@ def run_scenario(
     seed = scenario.seed
     t0 = time.perf_counter()
     preprocessor = Preprocessor(preprocessing, scenario.map.axis)
-    mcl = MaterialMcl(scenario.map, params, preprocessor, np.random.SeedSequence(seed, spawn_key=(_FILTER_STREAM,)))
+    mcl = MaterialMcl(
+        scenario.map,
+        params,
+        preprocessor,
+        np.random.SeedSequence(seed, spawn_key=(_FILTER_STREAM,)),
+    )
     setup_s = time.perf_counter() - t0
     truth = scenario.truth
     if init.sigma is None:
@@ -141,7 +148,13 @@ def run_scenario(
         readings = scenario.scan(i)
         t2 = time.perf_counter()
         result = mcl.process_scan(
-            Scan(readings.stamps, readings.bearings, readings.ranges, readings.spectra, readings.has_spectrum)
+            Scan(
+                readings.stamps,
+                readings.bearings,
+                readings.ranges,
+                readings.spectra,
+                readings.has_spectrum,
+            )
         )
         t3 = time.perf_counter()
         sim_s += t2 - t1

@@ -28,7 +28,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.tools.demo_cli", "run the simulated demo on the embedded hotel map"),
     "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
-    "localise": ("services.tools.localise_cli", "run the localiser offline over a simulated scenario"),
+    "localise": (
+        "services.tools.localise_cli",
+        "run the localiser offline over a simulated scenario",
+    ),
 }
 
 
@@ -38,7 +41,9 @@ def _top_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="raspectloc",
         description="RaSpectLoc: material-aware robot localisation from Raman spectra.",
-        epilog="commands:\n" + "\n".join(lines) + "\n\nRun 'raspectloc COMMAND --help' for a command's options.",
+        epilog="commands:\n"
+        + "\n".join(lines)
+        + "\n\nRun 'raspectloc COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"raspectloc {__version__}")
@@ -65,7 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         parser = _top_parser()
         if argv and not argv[0].startswith("-"):
             parser.print_usage(sys.stderr)
-            print(f"raspectloc: error: unknown command {argv[0]!r} (choose from {', '.join(COMMANDS)})", file=sys.stderr)
+            print(
+                f"raspectloc: error: unknown command {argv[0]!r} (choose from {', '.join(COMMANDS)})",
+                file=sys.stderr,
+            )
             return 2
         parser.parse_args(argv)
         parser.print_help()

@@ -70,7 +70,9 @@ if numba is not None:
                 return -1.0, -1, -1
 
     @numba.njit(cache=True, parallel=False)
-    def cast_panoramas(occupied, clearance, material_id, cells, bins, max_cells, ranges_out, material_out):
+    def cast_panoramas(
+        occupied, clearance, material_id, cells, bins, max_cells, ranges_out, material_out
+    ):
         """Cast ``bins`` rays from the centre of each cell (K, 2) (col, row).
 
         ranges_out (K, bins) float64 [cells], -1 for no hit; material_out (K, bins) int.
@@ -81,7 +83,9 @@ if numba is not None:
             y = cells[k, 1] + 0.5
             for b in range(bins):
                 a = b * step
-                t, ix, iy = _cast_one(occupied, clearance, x, y, math.cos(a), math.sin(a), max_cells)
+                t, ix, iy = _cast_one(
+                    occupied, clearance, x, y, math.cos(a), math.sin(a), max_cells
+                )
                 ranges_out[k, b] = t
                 material_out[k, b] = material_id[iy, ix] if ix >= 0 else -1
 

@@ -12,19 +12,25 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from raspectloc_common.geometry import relative, wrap_angle
 from raspectloc_common.material_map import MaterialMap
-from raspectloc_common.mcl.estimate import PoseEstimate, weighted_estimate
+from raspectloc_common.mcl.annealing import anneal, gaussian_log_prior
+from raspectloc_common.mcl.estimate import PoseEstimate, clustered_estimate, weighted_estimate
 from raspectloc_common.mcl.motion import OdometryMotionModel
 from raspectloc_common.mcl.observation import Observation
 from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
 from raspectloc_common.mcl.panorama import PanoramaCache
 from raspectloc_common.mcl.params import FilterParams
-from raspectloc_common.mcl.resampling import effective_sample_size, kld_resample, low_variance_resample
+from raspectloc_common.mcl.resampling import (
+    effective_sample_size,
+    kld_resample,
+    low_variance_resample,
+)
 from raspectloc_common.mcl.sensors import (
     MaterialBeamModel,
     MaterialLikelihoodFieldModel,
@@ -100,6 +106,8 @@ class MaterialMcl:
         self.poses = np.empty((0, 3))
         self.log_weights = np.empty(0)
         self._last_odom: np.ndarray | None = None
+        # Log prior of a fresh initialisation, until the first update has used it.
+        self._prior: Callable[[np.ndarray], np.ndarray] | None = None
         self._log_w_slow: float | None = None
         self._log_w_fast: float | None = None
         self.counters: Counter[str] = Counter()
@@ -111,16 +119,21 @@ class MaterialMcl:
         mean = np.asarray(mean, dtype=np.float64)
         sigma = np.asarray(sigma, dtype=np.float64)
         if mean.shape != (3,) or sigma.shape != (3,) or np.any(sigma < 0):
-            raise ValueError(f"mean and sigma: expected shape (3,) with sigma >= 0, got {mean}, {sigma}")
+            raise ValueError(
+                f"mean and sigma: expected shape (3,) with sigma >= 0, got {mean}, {sigma}"
+            )
         n = self.params.particles if self.params.kld is None else self.params.kld.max_particles
         poses = mean + self.rng.standard_normal((n, 3)) * sigma
         poses[:, 2] = wrap_angle(poses[:, 2])
         self._set_particles(poses)
+        self._prior = gaussian_log_prior(mean, np.maximum(sigma, 1e-6))
 
     def initialise_global(self) -> None:
         """Particles uniform over free space and heading (global localisation)."""
         n = self.params.particles if self.params.kld is None else self.params.kld.max_particles
         self._set_particles(self._uniform_free(n))
+        free = self.map.is_free_at
+        self._prior = lambda poses: np.where(free(poses[:, :2]), 0.0, -1e9)
 
     def _set_particles(self, poses: np.ndarray) -> None:
         self.poses = poses
@@ -170,8 +183,11 @@ class MaterialMcl:
         t_motion = time.perf_counter()
         obs = self._observe(scan, odom_ref)
         t_observe = time.perf_counter()
-        log_lik = self._log_likelihood(obs)
-        result = self._weigh_and_resample(log_lik, scan.stamp)
+        if self._prior is not None and self.params.anneal_first_update:
+            result = self._anneal(obs, scan.stamp)
+        else:
+            result = self._weigh_and_resample(self._log_likelihood(self.poses, obs), scan.stamp)
+        self._prior = None
         end = time.perf_counter()
         self.timing["motion_s"] += t_motion - start
         self.timing["preprocess_match_s"] += t_observe - t_motion
@@ -204,22 +220,43 @@ class MaterialMcl:
             material_likelihood=likelihood,
         )
 
-    def _log_likelihood(self, obs: Observation) -> np.ndarray:
-        geometry = ScanGeometry(self.poses, obs, self.cache)
+    def _log_likelihood(self, poses: np.ndarray, obs: Observation) -> np.ndarray:
+        """Log-weight update (N,) of particles ``poses`` (N, 3) for ``obs``."""
+        geometry = ScanGeometry(poses, obs, self.cache)
         p = self.params
         if self.range_model is None and isinstance(self.material_model, MaterialBeamModel):
             # Materials only with the beam model: a categorical model, the fast path.
             model = self.material_model
             log_lik = combine_categorical(
-                model.table(obs), model.categories(geometry), p.eps_material, p.combination, p.temperature
+                model.table(obs),
+                model.categories(geometry),
+                p.eps_material,
+                p.combination,
+                p.temperature,
             )
         else:
             p_range = self.range_model.probabilities(geometry) if self.range_model else None
-            p_material = self.material_model.probabilities(geometry) if self.material_model else None
-            log_lik = combine(p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature)
+            p_material = (
+                self.material_model.probabilities(geometry) if self.material_model else None
+            )
+            log_lik = combine(
+                p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature
+            )
         # A particle inside an obstacle or off the map cannot be the robot.
-        free = self.map.is_free_at(self.poses[:, :2])
+        free = self.map.is_free_at(poses[:, :2])
         return np.where(free, log_lik, log_lik - 50.0)
+
+    def _anneal(self, obs: Observation, stamp: float) -> UpdateResult:
+        p = self.params
+        poses, _, stages = anneal(
+            self.poses, lambda q: self._log_likelihood(q, obs), self._prior, self.rng,
+            p.anneal_max_stages, p.anneal_ess_ratio, p.anneal_mh_steps, p.anneal_proposal_scale,
+        )  # fmt: skip
+        self.poses = poses
+        self.log_weights = np.full(poses.shape[0], -np.log(poses.shape[0]))
+        self.counters["anneal_stages"] += stages
+        estimate = clustered_estimate(poses, np.ones(poses.shape[0]))
+        return UpdateResult(stamp, estimate, poses.shape[0], float(poses.shape[0]), True, 0, False)
 
     def _weigh_and_resample(self, log_lik: np.ndarray, stamp: float) -> UpdateResult:
         log_w = self.log_weights + log_lik
@@ -231,7 +268,7 @@ class MaterialMcl:
         self._track_averages(log_w_avg)
         log_w = log_w - log_w_avg
         weights = np.exp(log_w)
-        estimate = weighted_estimate(self.poses, weights)
+        estimate = clustered_estimate(self.poses, weights)
         ess = effective_sample_size(weights)
         resampled = False
         injected = 0
@@ -240,7 +277,9 @@ class MaterialMcl:
             resampled = True
         else:
             self.log_weights = log_w
-        return UpdateResult(stamp, estimate, self.poses.shape[0], ess, resampled, injected, recovered)
+        return UpdateResult(
+            stamp, estimate, self.poses.shape[0], ess, resampled, injected, recovered
+        )
 
     def _track_averages(self, log_w_avg: float) -> None:
         if self.params.alpha_slow <= 0:
@@ -249,8 +288,12 @@ class MaterialMcl:
             self._log_w_slow = self._log_w_fast = log_w_avg
             return
         a_s, a_f = self.params.alpha_slow, self.params.alpha_fast
-        self._log_w_slow = float(np.logaddexp(np.log1p(-a_s) + self._log_w_slow, np.log(a_s) + log_w_avg))
-        self._log_w_fast = float(np.logaddexp(np.log1p(-a_f) + self._log_w_fast, np.log(a_f) + log_w_avg))
+        self._log_w_slow = float(
+            np.logaddexp(np.log1p(-a_s) + self._log_w_slow, np.log(a_s) + log_w_avg)
+        )
+        self._log_w_fast = float(
+            np.logaddexp(np.log1p(-a_f) + self._log_w_fast, np.log(a_f) + log_w_avg)
+        )
 
     def _resample(self, weights: np.ndarray) -> int:
         if self.params.kld is not None:
@@ -263,7 +306,9 @@ class MaterialMcl:
             p_inject = max(0.0, 1.0 - float(np.exp(self._log_w_fast - self._log_w_slow)))
             injected = int(self.rng.binomial(poses.shape[0], p_inject)) if p_inject > 0 else 0
             if injected:
-                poses[self.rng.choice(poses.shape[0], injected, replace=False)] = self._uniform_free(injected)
+                poses[self.rng.choice(poses.shape[0], injected, replace=False)] = (
+                    self._uniform_free(injected)
+                )
                 self.counters["particles_injected"] += injected
                 # nav2 resets the averages after an injection so it does not repeat at once.
                 self._log_w_fast = self._log_w_slow
@@ -283,8 +328,8 @@ class MaterialMcl:
         return True
 
     def estimate(self) -> PoseEstimate:
-        """Current weighted mean pose and covariance."""
-        return weighted_estimate(self.poses, np.exp(self.log_weights - self.log_weights.max()))
+        """Current pose estimate: mean and covariance of the heaviest particle cluster."""
+        return clustered_estimate(self.poses, np.exp(self.log_weights - self.log_weights.max()))
 
     def _range_model(self):
         p = self.params

@@ -41,7 +41,9 @@ class OdometryBuffer:
             raise ValueError("odometry: stamps and poses must be finite")
         previous = self._stamps[-1] if self._stamps.size else -np.inf
         if np.any(np.diff(np.concatenate([[previous], stamps])) <= 0):
-            raise ValueError(f"odometry stamps: must increase (last {previous}, got {stamps[:3]}...)")
+            raise ValueError(
+                f"odometry stamps: must increase (last {previous}, got {stamps[:3]}...)"
+            )
         poses = poses.copy()
         last_yaw = self._poses[-1, 2] if self._poses.size else poses[0, 2]
         steps = wrap_angle(np.diff(np.concatenate([[last_yaw], poses[:, 2]])))
@@ -64,7 +66,9 @@ class OdometryBuffer:
         stamps = np.atleast_1d(np.asarray(stamps, dtype=np.float64))
         if not self.covers(stamps):
             span = self.span
-            raise ValueError(f"stamps {stamps.min()}..{stamps.max()} outside the odometry span {span}")
+            raise ValueError(
+                f"stamps {stamps.min()}..{stamps.max()} outside the odometry span {span}"
+            )
         out = np.empty((stamps.size, 3))
         for j in range(3):
             out[:, j] = np.interp(stamps, self._stamps, self._poses[:, j])

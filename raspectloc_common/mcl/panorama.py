@@ -87,12 +87,16 @@ class PanoramaCache:
         mm = self._gather(self._ranges_mm, slots, angles, fill=0)
         return np.where(mm == NO_HIT_MM, np.inf, mm * 1e-3)
 
-    def _gather(self, table: np.ndarray, slots: np.ndarray, angles: np.ndarray, fill: int) -> np.ndarray:
+    def _gather(
+        self, table: np.ndarray, slots: np.ndarray, angles: np.ndarray, fill: int
+    ) -> np.ndarray:
         if self._filled == 0:
             return np.full(np.broadcast_shapes(slots.shape, angles.shape), fill, dtype=np.int64)
         if _kernels.available:
             slots_full = np.ascontiguousarray(np.broadcast_to(slots, angles.shape), dtype=np.int64)
-            out = _kernels.gather_offset(table, slots_full, np.ascontiguousarray(angles), self.bin_width)
+            out = _kernels.gather_offset(
+                table, slots_full, np.ascontiguousarray(angles), self.bin_width
+            )
             return np.where(slots_full >= 0, out, fill) if fill != -1 else out
         slots_b, bins = np.broadcast_arrays(slots, self.bearing_bins(angles))
         valid = slots_b >= 0

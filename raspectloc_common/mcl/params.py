@@ -64,6 +64,18 @@ class FilterParams:
     """How much odometry history is kept to place readings by their stamps [s]."""
     recovery_sigma: tuple[float, float, float] = (1.0, 1.0, 3.14)
     """Spread [m, m, rad] around the last estimate used when all weights vanish."""
+    anneal_first_update: bool = True
+    """After (re)initialisation, bring the first scan in by likelihood tempering with
+    Metropolis-Hastings moves (an SMC sampler, Del Moral et al. 2006) instead of one
+    importance step, so a coarse start converges at once rather than over many updates."""
+    anneal_max_stages: int = 20
+    """Upper bound on tempering stages at the first update."""
+    anneal_ess_ratio: float = 0.5
+    """Each stage's temperature step keeps the effective sample size near this fraction."""
+    anneal_mh_steps: int = 2
+    """Metropolis-Hastings moves per stage."""
+    anneal_proposal_scale: float = 0.5
+    """MH random-walk step, as a fraction of the particle cloud's standard deviation."""
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -71,7 +83,9 @@ class FilterParams:
         if self.update_min_d < 0 or self.update_min_a < 0:
             raise ValueError("update_min_d and update_min_a: must be >= 0")
         if not 0.0 < self.resample_ess_ratio <= 1.0:
-            raise ValueError(f"resample_ess_ratio: must lie in (0, 1], got {self.resample_ess_ratio}")
+            raise ValueError(
+                f"resample_ess_ratio: must lie in (0, 1], got {self.resample_ess_ratio}"
+            )
         if not (0.0 <= self.alpha_slow <= 1.0 and 0.0 <= self.alpha_fast <= 1.0):
             raise ValueError("alpha_slow and alpha_fast: must lie in [0, 1]")
         if self.alpha_slow > 0 and self.alpha_fast <= self.alpha_slow:
@@ -86,11 +100,21 @@ class FilterParams:
         if self.temperature <= 0:
             raise ValueError(f"temperature: must be positive, got {self.temperature}")
         if self.function not in FUNCTIONS:
-            raise ValueError(f"function: unknown {self.function!r} (choose from {', '.join(FUNCTIONS)})")
+            raise ValueError(
+                f"function: unknown {self.function!r} (choose from {', '.join(FUNCTIONS)})"
+            )
         if self.max_range <= 0:
             raise ValueError(f"max_range: must be positive, got {self.max_range}")
         if self.panorama_bins < 36:
             raise ValueError(f"panorama_bins: must be >= 36, got {self.panorama_bins}")
+        if self.anneal_max_stages < 1 or self.anneal_mh_steps < 0:
+            raise ValueError("anneal_max_stages: must be >= 1; anneal_mh_steps: must be >= 0")
+        if not 0.0 < self.anneal_ess_ratio < 1.0:
+            raise ValueError(f"anneal_ess_ratio: must lie in (0, 1), got {self.anneal_ess_ratio}")
+        if self.anneal_proposal_scale <= 0:
+            raise ValueError(
+                f"anneal_proposal_scale: must be positive, got {self.anneal_proposal_scale}"
+            )
         if any(s <= 0 for s in self.recovery_sigma):
             raise ValueError(f"recovery_sigma: must be positive, got {self.recovery_sigma}")
 

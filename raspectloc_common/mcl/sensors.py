@@ -78,7 +78,9 @@ class ScanGeometry:
         return np.stack([xy[..., 0] + r * np.cos(angles), xy[..., 1] + r * np.sin(angles)], axis=-1)
 
 
-def _field_lookup(grid_map: MaterialMap, field: np.ndarray, xy: np.ndarray, outside: float) -> np.ndarray:
+def _field_lookup(
+    grid_map: MaterialMap, field: np.ndarray, xy: np.ndarray, outside: float
+) -> np.ndarray:
     """Values of a (H, W) field at world points ``xy`` (..., 2); ``outside`` off the map or NaN."""
     flat = xy.reshape(-1, 2)
     finite = np.all(np.isfinite(flat), axis=1)
@@ -99,6 +101,7 @@ class RangeLikelihoodFieldModelParams:
     """Weight of the uniform random-measurement term."""
     sigma_hit: float = 0.05
     """Std of the end-point distance [m]."""
+
     def __post_init__(self) -> None:
         _check_mixture(self.z_hit, self.z_rand)
         if self.sigma_hit <= 0:
@@ -106,7 +109,9 @@ class RangeLikelihoodFieldModelParams:
 
 
 class RangeLikelihoodFieldModel:
-    def __init__(self, grid_map: MaterialMap, params: RangeLikelihoodFieldModelParams, max_range: float):
+    def __init__(
+        self, grid_map: MaterialMap, params: RangeLikelihoodFieldModelParams, max_range: float
+    ):
         self.max_range = float(max_range)
         self.params = params
         self.map = grid_map
@@ -152,11 +157,15 @@ class RangeBeamModel:
         z = geometry.obs.ranges[None, :]
         expected = np.minimum(geometry.ray_range, self.max_range)
         measured = np.where(np.isfinite(z), np.minimum(z, self.max_range), self.max_range)
-        prob = p.z_hit * np.exp(-0.5 * ((measured - expected) / p.sigma_hit) ** 2) / (
-            p.sigma_hit * np.sqrt(2 * np.pi)
+        prob = (
+            p.z_hit
+            * np.exp(-0.5 * ((measured - expected) / p.sigma_hit) ** 2)
+            / (p.sigma_hit * np.sqrt(2 * np.pi))
         )
         short = measured < expected
-        prob = prob + np.where(short, p.z_short * p.lambda_short * np.exp(-p.lambda_short * measured), 0.0)
+        prob = prob + np.where(
+            short, p.z_short * p.lambda_short * np.exp(-p.lambda_short * measured), 0.0
+        )
         prob = prob + np.where(measured >= self.max_range, p.z_max, 0.0)
         return prob + p.z_rand / self.max_range
 
@@ -229,7 +238,9 @@ class MaterialLikelihoodFieldModelParams:
 class MaterialLikelihoodFieldModel:
     """P = z_hit * sum_k w_rk exp(-d_k(end)^2 / 2 sigma^2) + z_rand, w_r = L_r / sum(L_r)."""
 
-    def __init__(self, grid_map: MaterialMap, params: MaterialLikelihoodFieldModelParams, max_range: float):
+    def __init__(
+        self, grid_map: MaterialMap, params: MaterialLikelihoodFieldModelParams, max_range: float
+    ):
         self.max_range = float(max_range)
         self.params = params
         self.map = grid_map

@@ -43,7 +43,9 @@ def combine(
         return np.log1p(np.sum(p**3, axis=1))
     if combination == "tempered_product":
         return temperature * np.sum(np.log(np.maximum(p, 1e-300)), axis=1)
-    raise ValueError(f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})")
+    raise ValueError(
+        f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
+    )
 
 
 def combine_categorical(
@@ -59,7 +61,9 @@ def combine_categorical(
     elif combination == "tempered_product":
         per_beam = temperature * np.log(np.maximum(eps * table, 1e-300))
     else:
-        raise ValueError(f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})")
+        raise ValueError(
+            f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
+        )
     if _kernels.available:
         total = _kernels.sum_rows(np.ascontiguousarray(per_beam), np.ascontiguousarray(categories))
     else:

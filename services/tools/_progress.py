@@ -8,7 +8,9 @@ from contextlib import contextmanager
 
 
 @contextmanager
-def progress_reporter(label: str, enabled: bool = True) -> Iterator[Callable[[int, int], None] | None]:
+def progress_reporter(
+    label: str, enabled: bool = True
+) -> Iterator[Callable[[int, int], None] | None]:
     """Yields ``update(done, total)``, or None when disabled or stderr is not a terminal."""
     if not enabled or not sys.stderr.isatty():
         yield None

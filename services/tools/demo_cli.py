@@ -15,5 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     del args
-    print("raspectloc demo: not built yet (it arrives with the distributed runtime, issue 4).", file=sys.stderr)
+    print(
+        "raspectloc demo: not built yet (it arrives with the distributed runtime, issue 4).",
+        file=sys.stderr,
+    )
     return 1

@@ -25,7 +25,6 @@ from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.resampling import KldParams
 from raspectloc_common.similarity import FUNCTIONS
 from raspectloc_common.spectra import PreprocessingParams
-
 from services.tools._progress import progress_reporter
 
 
@@ -35,17 +34,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", required=True, type=Path, help="material map folder")
     parser.add_argument("--truth", required=True, type=Path, help="ground-truth trajectory (TUM)")
     parser.add_argument(
-        "--preset", default="paper", help=f"simulation preset: {', '.join(preset_names())} or a YAML file"
+        "--preset",
+        default="paper",
+        help=f"simulation preset: {', '.join(preset_names())} or a YAML file",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
-    parser.add_argument("--particles", type=int, default=1000, help="fixed particle count (default 1000)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of every random stream (default 0)"
+    )
+    parser.add_argument(
+        "--particles", type=int, default=1000, help="fixed particle count (default 1000)"
+    )
     parser.add_argument("--kld", action="store_true", help="adaptive particle count (KLD sampling)")
-    parser.add_argument("--min-particles", type=int, default=500, help="KLD lower bound (default 500)")
-    parser.add_argument("--max-particles", type=int, default=None, help="KLD upper bound (default --particles)")
-    parser.add_argument("--function", default="modl2", choices=FUNCTIONS, help="spectral similarity (default modl2)")
-    parser.add_argument("--eps-range", type=float, default=0.0, help="weight of the range model (default 0)")
-    parser.add_argument("--eps-material", type=float, default=1.0, help="weight of the material model (default 1)")
-    parser.add_argument("--ranges", action="store_true", help="simulate ranges even when --eps-range is 0")
+    parser.add_argument(
+        "--min-particles", type=int, default=500, help="KLD lower bound (default 500)"
+    )
+    parser.add_argument(
+        "--max-particles", type=int, default=None, help="KLD upper bound (default --particles)"
+    )
+    parser.add_argument(
+        "--function", default="modl2", choices=FUNCTIONS, help="spectral similarity (default modl2)"
+    )
+    parser.add_argument(
+        "--eps-range", type=float, default=0.0, help="weight of the range model (default 0)"
+    )
+    parser.add_argument(
+        "--eps-material", type=float, default=1.0, help="weight of the material model (default 1)"
+    )
+    parser.add_argument(
+        "--ranges", action="store_true", help="simulate ranges even when --eps-range is 0"
+    )
     parser.add_argument("--range-model", choices=("likelihood_field", "beam"), default=None)
     parser.add_argument("--material-model", choices=("beam", "likelihood_field"), default=None)
     parser.add_argument("--combination", choices=("tempered_product", "sum_of_cubes"), default=None)
@@ -54,16 +71,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--init-sigma", nargs=3, type=float, metavar=("SX", "SY", "SYAW"), default=(2.0, 2.0, 2.0),
         help="coarse start: truth's first pose plus a seeded offset with these sigmas [m m rad] (default 2 2 2)",
     )  # fmt: skip
-    init.add_argument("--init", choices=("global",), help="global localisation (uniform over free space)")
-    parser.add_argument("--filter-config", type=Path, help="YAML with FilterParams fields to override")
-    parser.add_argument("--preprocessing", type=Path, help="YAML with PreprocessingParams (default pipeline)")
+    init.add_argument(
+        "--init", choices=("global",), help="global localisation (uniform over free space)"
+    )
+    parser.add_argument(
+        "--filter-config", type=Path, help="YAML with FilterParams fields to override"
+    )
+    parser.add_argument(
+        "--preprocessing", type=Path, help="YAML with PreprocessingParams (default pipeline)"
+    )
     parser.add_argument("--out", type=Path, help="write the estimate here (TUM)")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    from raspectloc_common.experiment import InitialPose, check_truth, filter_params_for, run_scenario
+    from raspectloc_common.experiment import (
+        InitialPose,
+        check_truth,
+        filter_params_for,
+        run_scenario,
+    )
     from raspectloc_common.sim.presets import load_preset
     from raspectloc_common.sim.scenario import Scenario
     from raspectloc_common.trajectory import read_tum, write_tum
@@ -89,8 +117,12 @@ def run(args: argparse.Namespace) -> int:
     build_s = time.perf_counter() - t0
     init = InitialPose(sigma=None if args.init == "global" else tuple(args.init_sigma))
     with progress_reporter("localising", enabled=not args.quiet) as progress:
-        result = run_scenario(scenario, params, preprocessing, init, progress, scenario_build_s=build_s)
-    result.report["command"] = " ".join(["raspectloc", "localise", *sys.argv[2:]]) if sys.argv else None
+        result = run_scenario(
+            scenario, params, preprocessing, init, progress, scenario_build_s=build_s
+        )
+    result.report["command"] = (
+        " ".join(["raspectloc", "localise", *sys.argv[2:]]) if sys.argv else None
+    )
     if args.out:
         write_tum(args.out, result.estimate)
     if args.report:

@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from raspectloc_common.mcl import _kernels, panorama
+from raspectloc_common.mcl.panorama import PanoramaCache
+
+
+def _reference(room, cells, bins, max_range):
+    centres = room.cell_to_world(cells)
+    angles = np.arange(bins) * 2 * np.pi / bins
+    hits = room.cast_rays(np.repeat(centres, bins, axis=0), np.tile(angles, len(cells)), max_range)
+    return hits.range.reshape(len(cells), bins), hits.material.reshape(len(cells), bins)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_panoramas_match_exact_ray_casting(room, monkeypatch, compiled):
+    if compiled and not _kernels.available:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(panorama._kernels, "available", compiled)
+    cache = PanoramaCache(room, bins=360, max_range=12.0)
+    rng = np.random.default_rng(0)
+    free = room.free_cells()
+    cells = free[rng.choice(len(free), 40, replace=False)]
+    xy = room.cell_to_world(cells)
+    slots = cache.slots(xy)
+    assert np.all(slots >= 0)
+    angles = np.arange(360) * np.pi / 180
+    material = cache.gather_material(slots[:, None], np.broadcast_to(angles, (40, 360)))
+    ranges = cache.gather_range(slots[:, None], np.broadcast_to(angles, (40, 360)))
+    ref_range, ref_material = _reference(room, cells, 360, 12.0)
+    # Exact diagonals from a cell centre pass through cell corners, where either neighbour is
+    # a valid first hit up to rounding: compare the other bearings exactly.
+    generic = np.arange(360) % 45 != 0
+    np.testing.assert_array_equal(material[:, generic], ref_material[:, generic])
+    np.testing.assert_allclose(ranges[:, generic], ref_range[:, generic], atol=6e-4)  # stored in mm
+
+
+def test_cells_are_cast_once_and_obstacles_never(room):
+    cache = PanoramaCache(room, bins=90, max_range=12.0)
+    xy = np.array([[1.05, 1.05], [1.07, 1.02], [-0.05, 3.0], [50.0, 50.0]])
+    slots = cache.slots(xy)
+    assert slots[0] == slots[1] >= 0  # same cell
+    assert slots[2] == -1 and slots[3] == -1  # inside the west wall, off the map
+    assert cache.cells_filled == 1 and cache.rays_cast == 90
+    cache.slots(xy)
+    assert cache.rays_cast == 90
+
+
+def test_gather_known_walls_and_blocked_particles(room):
+    cache = PanoramaCache(room, bins=360, max_range=12.0)
+    slots = cache.slots(np.array([[4.05, 3.05], [-0.05, 3.0]]))[:, None]
+    east_north_west_south = np.array([[0.0, np.pi / 2, np.pi, -np.pi / 2]] * 2)
+    material = cache.gather_material(slots, east_north_west_south)
+    np.testing.assert_array_equal(material[0], [1, 2, 3, 0])
+    np.testing.assert_array_equal(material[1], [-1, -1, -1, -1])
+    ranges = cache.gather_range(slots, east_north_west_south)
+    np.testing.assert_allclose(ranges[0], [3.95, 2.95, 4.05, 3.05], atol=1e-3)
+    np.testing.assert_array_equal(ranges[1], 0.0)
+
+
+def test_beyond_max_range_is_no_hit(room):
+    cache = PanoramaCache(room, bins=360, max_range=2.0)
+    slots = cache.slots(np.array([[4.05, 3.05]]))[:, None]
+    assert cache.gather_material(slots, np.array([[0.0]]))[0, 0] == -1
+    assert np.isinf(cache.gather_range(slots, np.array([[0.0]]))[0, 0])
+
+
+def test_bad_parameters(room):
+    with pytest.raises(ValueError, match="bins"):
+        PanoramaCache(room, bins=2)
+    with pytest.raises(ValueError, match="max_range"):
+        PanoramaCache(room, max_range=100.0)

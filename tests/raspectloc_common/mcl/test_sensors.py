@@ -1,0 +1,136 @@
+"""Sensor models on the four-wall room, where the right answer is known."""
+
+import numpy as np
+import pytest
+
+from raspectloc_common.mcl.observation import Observation
+from raspectloc_common.mcl.panorama import PanoramaCache
+from raspectloc_common.mcl.sensors import (
+    MaterialBeamModel,
+    MaterialBeamModelParams,
+    MaterialLikelihoodFieldModel,
+    MaterialLikelihoodFieldModelParams,
+    RangeBeamModel,
+    RangeBeamModelParams,
+    RangeLikelihoodFieldModel,
+    RangeLikelihoodFieldModelParams,
+    ScanGeometry,
+)
+from raspectloc_common.mcl.weighting import combine, combine_categorical
+
+TRUE_POSE = np.array([4.05, 3.05, 0.0])
+BEARINGS = np.array([0.0, np.pi / 2, np.pi, -np.pi / 2])  # east B, north C, west D, south A
+RANGES = np.array([3.95, 2.95, 4.05, 3.05])
+SEEN = np.array([1, 2, 3, 0])
+
+
+def _observation(ranges=RANGES, has=None):
+    likelihood = np.full((4, 4), 0.05)
+    likelihood[np.arange(4), SEEN] = 0.9
+    return Observation(
+        offsets=np.zeros((4, 3)),
+        bearings=BEARINGS,
+        ranges=np.asarray(ranges, dtype=float),
+        has_spectrum=np.ones(4, bool) if has is None else np.asarray(has),
+        material_likelihood=likelihood,
+    )
+
+
+def _poses():
+    turned = TRUE_POSE + [0, 0, np.pi / 2]
+    shifted = TRUE_POSE + [1.0, 0.5, 0.0]
+    return np.stack([TRUE_POSE, turned, shifted])
+
+
+MODELS = [
+    (MaterialBeamModel, MaterialBeamModelParams()),
+    (MaterialLikelihoodFieldModel, MaterialLikelihoodFieldModelParams()),
+    (RangeBeamModel, RangeBeamModelParams()),
+    (RangeLikelihoodFieldModel, RangeLikelihoodFieldModelParams()),
+]
+
+
+@pytest.mark.parametrize(("cls", "params"), MODELS, ids=lambda v: getattr(v, "__name__", ""))
+class TestSensorModelContract:
+    def test_truth_is_most_likely_and_outputs_sane(self, room, cls, params):
+        model = cls(room, params, 12.0)
+        poses = _poses()
+        before = poses.copy()
+        obs = _observation()
+        p = model.probabilities(ScanGeometry(poses, obs, PanoramaCache(room, 360, 12.0)))
+        assert p.shape == (3, 4)
+        assert np.all(np.isfinite(p)) and np.all(p > 0)
+        np.testing.assert_array_equal(poses, before)
+        log_lik = np.log(p).sum(axis=1)
+        assert log_lik[0] > log_lik[1] and log_lik[0] > log_lik[2]
+
+    def test_repeatable(self, room, cls, params):
+        model = cls(room, params, 12.0)
+        geo = lambda: ScanGeometry(_poses(), _observation(), PanoramaCache(room, 360, 12.0))  # noqa: E731
+        np.testing.assert_array_equal(model.probabilities(geo()), model.probabilities(geo()))
+
+
+def test_material_beam_table_and_none_category(room):
+    params = MaterialBeamModelParams(z_hit=0.9, z_rand=0.1, p_unexpected=0.05, p_missed=0.2)
+    model = MaterialBeamModel(room, params, 12.0)
+    obs = _observation(has=[True, True, False, True])
+    table = model.table(obs)
+    assert table.shape == (4, 5)
+    assert table[2, 0] == pytest.approx(0.9 * 1.0 + 0.1)  # nothing read, nothing expected
+    assert table[2, 1] == pytest.approx(0.9 * 0.2 + 0.1)  # nothing read, a material expected
+    assert table[0, 0] == pytest.approx(0.9 * 0.05 + 0.1)  # a spectrum where nothing is expected
+    assert table[0, 2] == pytest.approx(0.9 * 0.9 + 0.1)  # reading 0 saw material 1
+
+
+def test_short_probe_range_expects_nothing(room):
+    model = MaterialBeamModel(room, MaterialBeamModelParams(), 3.0)
+    geo = ScanGeometry(TRUE_POSE[None, :], _observation(), PanoramaCache(room, 360, 3.0))
+    # Only the north (2.95 m) wall lies within 3 m.
+    np.testing.assert_array_equal(model.categories(geo)[0], [0, 3, 0, 0])
+
+
+def test_range_models_ignore_readings_without_range(room):
+    # 2.99 m north ends inside the wall's cell (y in [6.0, 6.1)): distance 0 on the field,
+    # which is sampled per cell.
+    obs = _observation(ranges=[np.nan, 2.99, np.nan, np.nan])
+    geo = ScanGeometry(_poses(), obs, PanoramaCache(room, 360, 12.0))
+    p = RangeLikelihoodFieldModel(room, RangeLikelihoodFieldModelParams(), 12.0).probabilities(geo)
+    np.testing.assert_array_equal(p[:, [0, 2, 3]], 1.0)
+    params = RangeLikelihoodFieldModelParams(z_hit=0.9, z_rand=0.1, sigma_hit=0.05)
+    p = RangeLikelihoodFieldModel(room, params, 12.0).probabilities(geo)
+    assert p[0, 1] == pytest.approx(0.9 + 0.1 / 12.0, rel=1e-9)
+    assert p[2, 1] < 0.1  # the shifted particle's beam ends 0.5 m short of the wall
+
+
+def test_material_likelihood_field_prefers_the_matching_material(room):
+    model = MaterialLikelihoodFieldModel(room, MaterialLikelihoodFieldModelParams(), 12.0)
+    obs = _observation()
+    geo = ScanGeometry(TRUE_POSE[None, :], obs, PanoramaCache(room, 360, 12.0))
+    good = model.probabilities(geo)
+    swapped = Observation(
+        obs.offsets, obs.bearings, obs.ranges, obs.has_spectrum, obs.material_likelihood[::-1]
+    )
+    bad = model.probabilities(
+        ScanGeometry(TRUE_POSE[None, :], swapped, PanoramaCache(room, 360, 12.0))
+    )
+    assert np.all(good > bad)
+
+
+@pytest.mark.parametrize("combination", ["tempered_product", "sum_of_cubes"])
+def test_categorical_fast_path_equals_general_combination(room, combination):
+    model = MaterialBeamModel(room, MaterialBeamModelParams(), 12.0)
+    rng = np.random.default_rng(4)
+    poses = np.column_stack(
+        [rng.uniform(0.2, 7.8, 200), rng.uniform(0.2, 5.8, 200), rng.uniform(-3, 3, 200)]
+    )
+    geo = ScanGeometry(poses, _observation(), PanoramaCache(room, 360, 12.0))
+    general = combine(None, model.probabilities(geo), 0.0, 0.7, combination, 0.3)
+    fast = combine_categorical(model.table(geo.obs), model.categories(geo), 0.7, combination, 0.3)
+    np.testing.assert_allclose(fast, general, rtol=1e-12)
+
+
+def test_mixture_weights_checked():
+    with pytest.raises(ValueError, match="mixture"):
+        MaterialBeamModelParams(z_hit=-1.0)
+    with pytest.raises(ValueError, match="sigma_hit"):
+        RangeLikelihoodFieldModelParams(sigma_hit=0.0)

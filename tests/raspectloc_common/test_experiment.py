@@ -1,0 +1,100 @@
+"""Offline runs: the simulated scenario through the filter, and the checks on the truth."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from raspectloc_common.errors import ConfigError, TrajectoryError
+from raspectloc_common.experiment import InitialPose, check_truth, filter_params_for, run_scenario
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.sim.presets import load_preset
+from raspectloc_common.sim.scenario import Scenario
+from raspectloc_common.spectra import PreprocessingParams
+from raspectloc_common.trajectory import Trajectory, read_tum
+
+HOTEL = Path(__file__).resolve().parents[2] / "maps" / "hotel"
+
+
+def corridor_truth(duration=20.0, speed=0.5):
+    """Along the hotel corridor (y = 7.5 m) eastwards from x = 3 m, 30 Hz."""
+    t = np.arange(0.0, duration + 1e-9, 1 / 30)
+    return Trajectory(
+        t, np.column_stack([3.0 + speed * t, np.full_like(t, 7.5), np.zeros_like(t)]), "corridor"
+    )
+
+
+@pytest.fixture(scope="module")
+def hotel():
+    return MaterialMap.load(HOTEL)
+
+
+@pytest.fixture(scope="module")
+def small_preset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("preset") / "small.yaml"
+    path.write_text(
+        "base: paper\nscan:\n  bearings: 91\n  bearing_start_deg: -180\n  bearing_stop_deg: 180\n"
+    )
+    return load_preset(path)
+
+
+def test_filter_params_from_preset_and_overrides(small_preset):
+    params = filter_params_for(small_preset, particles=200, function="sam")
+    assert params.update_min_d == pytest.approx(0.26) and params.update_min_a == pytest.approx(0.26)
+    assert params.motion.alpha1 == pytest.approx(small_preset.filter["alpha1"])
+    assert params.max_range == small_preset.probe.max_range_m
+    assert params.particles == 200 and params.function == "sam"
+    with pytest.raises(ConfigError, match="unknown key 'partcles'"):
+        filter_params_for(small_preset, partcles=3)
+    with pytest.raises(ConfigError, match="particles"):
+        filter_params_for(small_preset, particles=0)
+
+
+def test_truth_checks(hotel):
+    check_truth(corridor_truth(), hotel, "corridor.tum")
+    outside = corridor_truth()
+    poses = outside.poses.copy()
+    poses[5, 0] = 100.0
+    with pytest.raises(TrajectoryError, match=r"bad.tum: pose 5 .* outside the map"):
+        check_truth(Trajectory(outside.stamps, poses), hotel, "bad.tum")
+    walls = Trajectory(
+        outside.stamps, np.column_stack([poses[:, 0] * 0 + 0.02, poses[:, 1], poses[:, 2]])
+    )
+    with pytest.raises(TrajectoryError, match="free cells"):
+        check_truth(walls, hotel, "walls.tum")
+
+
+def test_run_on_the_hotel_converges_and_reports(hotel, small_preset):
+    truth = corridor_truth()
+    scenario = Scenario.build(hotel, truth, small_preset, seed=3)
+    params = filter_params_for(small_preset, particles=300)
+    result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((0.5, 0.5, 0.5)))
+    report = result.report
+    for key in ("preset", "filter", "metrics", "updates", "timing"):
+        assert key in report
+    for key in ("bearings", "max_range_m", "peak_signal_e_at_1m", "read_noise_e", "fluorescence",
+                "clutter_obstacles", "odometry"):  # fmt: skip
+        assert key in report["preset"]
+    assert report["preset"]["bearings"] == 91
+    assert report["timing"]["filter_wall_s"] > 0 and report["timing"]["simulation_wall_s"] > 0
+    assert report["updates"] == len(result.estimate) >= 30
+    assert result.errors[-1] < 0.15
+    assert report["metrics"]["ate"]["translation_m"]["rmse"] < 0.3
+    again = run_scenario(Scenario.build(hotel, truth, small_preset, seed=3), params, PreprocessingParams(),
+                         InitialPose((0.5, 0.5, 0.5)))  # fmt: skip
+    np.testing.assert_array_equal(again.estimate.poses, result.estimate.poses)
+
+
+@pytest.mark.dataset
+def test_short_cvssp_run_converges(cvssp_dataset, tmp_path):
+    from raspectloc_common.cvssp import import_cvssp
+
+    cvssp = import_cvssp(cvssp_dataset, tmp_path / "cvssp")
+    full = read_tum(cvssp_dataset / "groundtruth" / "tour0.tum")
+    tour = full.between(full.stamps[0], full.stamps[0] + 40.0)
+    preset = load_preset("paper")
+    scenario = Scenario.build(cvssp, tour, preset, seed=0)
+    params = filter_params_for(preset, particles=500)
+    result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((2.0, 2.0, 2.0)))
+    assert result.errors[-1] < 0.05
+    assert np.median(result.errors) < 0.05
