@@ -6,6 +6,9 @@
 - ``gather_offset``: the panorama entry under each particle's beam.
 - ``sum_rows``: sum over readings r of ``table[r, category[i, r]]``: the log-likelihood (or sum
   of cubes) of a categorical sensor model.
+- ``sum_panorama_simultaneous``: the same sum with the categories read straight from the
+  panorama for readings that share the particle's pose (a full sweep), without building the
+  (N, R) category array.
 
 Why: per update the filter touches 1,000 particles x 361 beams; numpy's fancy indexing builds
 several (N, R) temporaries for that, and each new cell needs 360 rays cast. Measured in
@@ -71,9 +74,17 @@ if numba is not None:
 
     @numba.njit(cache=True, parallel=False)
     def cast_panoramas(
-        occupied, clearance, material_id, cells, bins, max_cells, ranges_out, material_out
+        occupied,
+        clearance,
+        material_id,
+        cells,
+        bins,
+        angle_offset,
+        max_cells,
+        ranges_out,
+        material_out,
     ):
-        """Cast ``bins`` rays from the centre of each cell (K, 2) (col, row).
+        """Cast ``bins`` rays (at b * 2 pi / bins + angle_offset) from each cell (K, 2)'s centre.
 
         ranges_out (K, bins) float64 [cells], -1 for no hit; material_out (K, bins) int.
         """
@@ -82,7 +93,7 @@ if numba is not None:
             x = cells[k, 0] + 0.5
             y = cells[k, 1] + 0.5
             for b in range(bins):
-                a = b * step
+                a = b * step + angle_offset
                 t, ix, iy = _cast_one(
                     occupied, clearance, x, y, math.cos(a), math.sin(a), max_cells
                 )
@@ -113,4 +124,53 @@ if numba is not None:
             for r in range(r_count):
                 acc += table[r, category[i, r]]
             out[i] = acc
+        return out
+
+    @numba.njit(cache=True)
+    def sum_panorama_simultaneous(panorama, slots, yaws, bearings, bin_width, table):
+        """out[i] = sum_r table[r, panorama[slots[i], bin(yaws[i] + bearings[r])] + 1].
+
+        panorama (S, B) int8 material (-1 none); slots (N,) (-1: not a free cell, category 0);
+        table (R, M + 1) with column 0 for "no material".
+        """
+        n, r_count, bins = slots.shape[0], bearings.shape[0], panorama.shape[1]
+        out = np.zeros(n)
+        for i in range(n):
+            s = slots[i]
+            acc = 0.0
+            for r in range(r_count):
+                if s < 0:
+                    acc += table[r, 0]
+                else:
+                    b = int(np.rint((yaws[i] + bearings[r]) / bin_width)) % bins
+                    acc += table[r, panorama[s, b] + 1]
+            out[i] = acc
+        return out
+
+    @numba.njit(cache=True)
+    def field_at_end_points(
+        field, origin_x, origin_y, resolution, poses, bearings, ranges, outside
+    ):
+        """out[i, r] = field at the end point of beam r (range ranges[r]) from pose i.
+
+        field (H, W) sampled per cell; poses (N, 3); bearings, ranges (R,) with NaN ranges
+        giving ``outside``, as do end points off the grid. For beams sharing the pose.
+        """
+        h, w = field.shape
+        n, r_count = poses.shape[0], bearings.shape[0]
+        out = np.empty((n, r_count))
+        for i in range(n):
+            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            for r in range(r_count):
+                z = ranges[r]
+                if not np.isfinite(z):
+                    out[i, r] = outside
+                    continue
+                a = yaw + bearings[r]
+                col = int(math.floor((x + z * math.cos(a) - origin_x) / resolution))
+                row = int(math.floor((y + z * math.sin(a) - origin_y) / resolution))
+                if col < 0 or row < 0 or col >= w or row >= h:
+                    out[i, r] = outside
+                else:
+                    out[i, r] = field[row, col]
         return out

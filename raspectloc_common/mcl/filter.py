@@ -229,10 +229,10 @@ class MaterialMcl:
             model = self.material_model
             log_lik = combine_categorical(
                 model.table(obs),
-                model.categories(geometry),
+                lambda per_beam: model.summed(geometry, per_beam),
                 p.eps_material,
                 p.combination,
-                p.temperature,
+                p.temperature_for(obs.count),
             )
         else:
             p_range = self.range_model.probabilities(geometry) if self.range_model else None
@@ -240,7 +240,12 @@ class MaterialMcl:
                 self.material_model.probabilities(geometry) if self.material_model else None
             )
             log_lik = combine(
-                p_range, p_material, p.eps_range, p.eps_material, p.combination, p.temperature
+                p_range,
+                p_material,
+                p.eps_range,
+                p.eps_material,
+                p.combination,
+                p.temperature_for(obs.count),
             )
         # A particle inside an obstacle or off the map cannot be the robot.
         free = self.map.is_free_at(poses[:, :2])

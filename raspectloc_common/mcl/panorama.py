@@ -22,6 +22,12 @@ from raspectloc_common.mcl import _kernels
 NO_HIT_MM = np.iinfo(np.uint16).max
 """Stored range meaning "nothing within the cache's max range"."""
 
+CAST_ANGLE_OFFSET = 1e-7
+"""[rad] added to every panorama bearing when casting: a ray from a cell centre at exactly
+45 degrees passes exactly through cell corners, where the first hit is decided by rounding
+(and differs between implementations); 1e-7 rad moves the ray 2e-5 cells off a corner at
+12 m, far beyond rounding, and nowhere near a bin's width."""
+
 
 class PanoramaCache:
     """Lazily filled panoramas of a ``MaterialMap`` (see the module docstring).
@@ -82,6 +88,18 @@ class PanoramaCache:
         ``angles``, both (N, R) (or slots (N, 1) for beams sharing the particle's cell)."""
         return self._gather(self._material, slots, angles, fill=-1)
 
+    def sum_simultaneous(
+        self, slots: np.ndarray, yaws: np.ndarray, bearings: np.ndarray, table: np.ndarray
+    ) -> np.ndarray | None:
+        """sum_r table[r, material + 1] over beams sharing each particle's pose, or None
+        without the compiled kernels. slots (N,), yaws (N,) [rad], bearings (R,), table (R, M + 1)."""
+        if not _kernels.available or self._filled == 0:
+            return None
+        return _kernels.sum_panorama_simultaneous(
+            self._material, np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(yaws),
+            np.ascontiguousarray(bearings), self.bin_width, np.ascontiguousarray(table),
+        )  # fmt: skip
+
     def gather_range(self, slots: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """Range [m] (inf: nothing within ``max_range``; 0: not a free cell), as ``gather_material``."""
         mm = self._gather(self._ranges_mm, slots, angles, fill=0)
@@ -111,7 +129,7 @@ class PanoramaCache:
             ranges, material = self._cast_compiled(cells)
         else:
             centres = self.map.cell_to_world(cells)
-            angles = np.arange(self.bins) * self.bin_width
+            angles = np.arange(self.bins) * self.bin_width + CAST_ANGLE_OFFSET
             origins = np.repeat(centres, self.bins, axis=0)
             hits = self.map.cast_rays(origins, np.tile(angles, k), self.max_range)
             ranges, material = hits.range.reshape(k, self.bins), hits.material.reshape(k, self.bins)
@@ -129,7 +147,7 @@ class PanoramaCache:
         material = np.empty((cells.shape[0], self.bins), dtype=np.int64)
         _kernels.cast_panoramas(
             grid.occupied, grid._clearance(), grid.material_id, np.ascontiguousarray(cells, dtype=np.int64),
-            self.bins, self.max_range / grid.resolution, ranges, material,
+            self.bins, CAST_ANGLE_OFFSET, self.max_range / grid.resolution, ranges, material,
         )  # fmt: skip
         ranges = np.where(ranges >= 0, ranges * grid.resolution, np.inf)
         return ranges, material

@@ -40,8 +40,13 @@ class FilterParams:
     """Weight of the material model, eps_m."""
     combination: Literal["tempered_product", "sum_of_cubes"] = "tempered_product"
     """How per-reading probabilities make a particle weight (see ``weighting``)."""
-    temperature: float = 0.05
-    """Exponent of the tempered product (1 = independent readings)."""
+    temperature: float | None = None
+    """Exponent of the tempered product (1 = readings independent); None: automatic,
+    min(1, independent_readings / readings in the scan)."""
+    independent_readings: float = 36.0
+    """With ``temperature`` None, the scan counts as this many independent readings.
+    Neighbouring bearings see the same wall, so 361 readings carry far less than 361 times the
+    information of one; 36 was best of those tried (benchmarks/reports/2026-12-14-engine.md)."""
     range_model: Literal["likelihood_field", "beam"] = "likelihood_field"
     material_model: Literal["beam", "likelihood_field"] = "beam"
     function: str = "modl2"
@@ -97,8 +102,14 @@ class FilterParams:
                 f"eps_range ({self.eps_range}) and eps_material ({self.eps_material}): "
                 "must be >= 0 with a positive sum"
             )
-        if self.temperature <= 0:
-            raise ValueError(f"temperature: must be positive, got {self.temperature}")
+        if self.temperature is not None and self.temperature <= 0:
+            raise ValueError(
+                f"temperature: must be positive or null (automatic), got {self.temperature}"
+            )
+        if self.independent_readings <= 0:
+            raise ValueError(
+                f"independent_readings: must be positive, got {self.independent_readings}"
+            )
         if self.function not in FUNCTIONS:
             raise ValueError(
                 f"function: unknown {self.function!r} (choose from {', '.join(FUNCTIONS)})"
@@ -117,6 +128,12 @@ class FilterParams:
             )
         if any(s <= 0 for s in self.recovery_sigma):
             raise ValueError(f"recovery_sigma: must be positive, got {self.recovery_sigma}")
+
+    def temperature_for(self, readings: int) -> float:
+        """The tempered product's exponent for a scan of ``readings`` readings."""
+        if self.temperature is not None:
+            return self.temperature
+        return min(1.0, self.independent_readings / max(readings, 1))
 
     @property
     def uses_range(self) -> bool:

@@ -25,6 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl._kernels import available as _compiled
 from raspectloc_common.mcl.observation import Observation, reading_poses
 from raspectloc_common.mcl.panorama import PanoramaCache
 
@@ -69,6 +70,19 @@ class ScanGeometry:
         """(N, R) range [m] to the first obstacle (inf: none within the cache range)."""
         return self.cache.gather_range(self.slots, self.beam_angles)
 
+    def field_at_end_points(self, field: np.ndarray, outside: float) -> np.ndarray:
+        """(N, R) values of a per-cell field (H, W) at the beams' end points; ``outside``
+        where the range is NaN or the end point is off the map."""
+        if self.obs.simultaneous and _compiled:
+            from raspectloc_common.mcl._kernels import field_at_end_points
+
+            grid = self.cache.map
+            return field_at_end_points(
+                field, grid.origin[0], grid.origin[1], grid.resolution,
+                np.ascontiguousarray(self.poses), self.obs.bearings, self.obs.ranges, outside,
+            )  # fmt: skip
+        return field_lookup(self.cache.map, field, self.end_points, outside)
+
     @cached_property
     def end_points(self) -> np.ndarray:
         """(N, R, 2) world end point of each beam at its measured range (NaN range -> NaN)."""
@@ -78,7 +92,7 @@ class ScanGeometry:
         return np.stack([xy[..., 0] + r * np.cos(angles), xy[..., 1] + r * np.sin(angles)], axis=-1)
 
 
-def _field_lookup(
+def field_lookup(
     grid_map: MaterialMap, field: np.ndarray, xy: np.ndarray, outside: float
 ) -> np.ndarray:
     """Values of a (H, W) field at world points ``xy`` (..., 2); ``outside`` off the map or NaN."""
@@ -122,7 +136,7 @@ class RangeLikelihoodFieldModel:
         p = self.params
         ranges = geometry.obs.ranges
         usable = np.isfinite(ranges) & (ranges < self.max_range)
-        gauss = _field_lookup(self.map, self._field, geometry.end_points, outside=0.0)
+        gauss = geometry.field_at_end_points(self._field, outside=0.0)
         prob = p.z_hit * gauss + p.z_rand / self.max_range
         return np.where(usable[None, :], prob, 1.0)
 
@@ -219,6 +233,19 @@ class MaterialBeamModel:
         table = self.table(geometry.obs)
         return table[np.arange(geometry.obs.count)[None, :], self.categories(geometry)]
 
+    @classmethod
+    def summed(cls, geometry: ScanGeometry, per_beam: np.ndarray) -> np.ndarray:
+        """sum_r per_beam[r, category_ir] (N,) for a (R, M + 1) table derived from ``table``."""
+        obs = geometry.obs
+        if obs.simultaneous:
+            slots = geometry.slots[:, 0]
+            total = geometry.cache.sum_simultaneous(
+                slots, geometry.poses[:, 2], obs.bearings, per_beam
+            )
+            if total is not None:
+                return total
+        return sum_rows(per_beam, cls.categories(geometry))
+
 
 @dataclass(frozen=True)
 class MaterialLikelihoodFieldModelParams:
@@ -270,6 +297,15 @@ class MaterialLikelihoodFieldModel:
         mixed = np.einsum("nrm,rm->nr", values.reshape(n, r, -1), weights)
         prob = p.z_hit * mixed + p.z_rand
         return np.where(usable[None, :], prob, 1.0)
+
+
+def sum_rows(table: np.ndarray, category: np.ndarray) -> np.ndarray:
+    """sum_r table[r, category[i, r]] (N,) for table (R, K) and category (N, R)."""
+    if _compiled:
+        from raspectloc_common.mcl._kernels import sum_rows as compiled
+
+        return compiled(np.ascontiguousarray(table), np.ascontiguousarray(category))
+    return table[np.arange(table.shape[0])[None, :], category].sum(axis=1)
 
 
 def _check_mixture(*weights: float) -> None:

@@ -11,9 +11,9 @@ Both return log-weights (N,) so the filter can work in the log domain without un
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Callable
 
-from raspectloc_common.mcl import _kernels
+import numpy as np
 
 COMBINATIONS = ("tempered_product", "sum_of_cubes")
 
@@ -49,23 +49,22 @@ def combine(
 
 
 def combine_categorical(
-    table: np.ndarray, categories: np.ndarray, eps: float, combination: str, temperature: float
+    table: np.ndarray,
+    summed: Callable[[np.ndarray], np.ndarray],
+    eps: float,
+    combination: str,
+    temperature: float,
 ) -> np.ndarray:
-    """``combine`` for a lone categorical model: P_ir = table[r, categories[i, r]].
+    """``combine`` for a lone categorical model: P_ir = table[r, category_ir].
 
-    table (R, K), categories (N, R) in 0..K-1. Same result as ``combine(None, P, 0, eps, ...)``
-    but the non-linearity is applied to the small table once, not to every (particle, beam).
+    table (R, K); ``summed(per_beam)`` returns sum_r per_beam[r, category_ir] (N,). Same result
+    as ``combine(None, P, 0, eps, ...)``, but the non-linearity is applied to the small table
+    once rather than to every (particle, beam) pair.
     """
     if combination == "sum_of_cubes":
-        per_beam = (eps * table) ** 3
-    elif combination == "tempered_product":
-        per_beam = temperature * np.log(np.maximum(eps * table, 1e-300))
-    else:
-        raise ValueError(
-            f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
-        )
-    if _kernels.available:
-        total = _kernels.sum_rows(np.ascontiguousarray(per_beam), np.ascontiguousarray(categories))
-    else:
-        total = per_beam[np.arange(table.shape[0])[None, :], categories].sum(axis=1)
-    return np.log1p(total) if combination == "sum_of_cubes" else total
+        return np.log1p(summed((eps * table) ** 3))
+    if combination == "tempered_product":
+        return summed(temperature * np.log(np.maximum(eps * table, 1e-300)))
+    raise ValueError(
+        f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
+    )

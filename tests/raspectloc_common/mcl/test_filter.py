@@ -162,3 +162,24 @@ def test_params_are_checked():
         FilterParams(function="cosine")
     with pytest.raises(ValueError, match="alpha_fast"):
         FilterParams(alpha_slow=0.1, alpha_fast=0.05)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"eps_range": 0.5, "eps_material": 0.5},
+        {"eps_range": 1.0, "eps_material": 0.0, "range_model": "beam"},
+    ],
+)
+def test_compiled_and_numpy_paths_agree(room, monkeypatch, overrides):
+    from raspectloc_common.mcl import _kernels, panorama, sensors
+
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    params = replace(PARAMS, **overrides)
+    compiled, _, _ = _run(room, params, seed=5)
+    monkeypatch.setattr(panorama._kernels, "available", False)
+    monkeypatch.setattr(sensors, "_compiled", False)
+    plain, _, _ = _run(room, params, seed=5)
+    np.testing.assert_allclose(plain.poses, compiled.poses, rtol=0, atol=1e-9)

@@ -7,7 +7,7 @@ from raspectloc_common.mcl.panorama import PanoramaCache
 
 def _reference(room, cells, bins, max_range):
     centres = room.cell_to_world(cells)
-    angles = np.arange(bins) * 2 * np.pi / bins
+    angles = np.arange(bins) * 2 * np.pi / bins + panorama.CAST_ANGLE_OFFSET
     hits = room.cast_rays(np.repeat(centres, bins, axis=0), np.tile(angles, len(cells)), max_range)
     return hits.range.reshape(len(cells), bins), hits.material.reshape(len(cells), bins)
 
@@ -28,11 +28,8 @@ def test_panoramas_match_exact_ray_casting(room, monkeypatch, compiled):
     material = cache.gather_material(slots[:, None], np.broadcast_to(angles, (40, 360)))
     ranges = cache.gather_range(slots[:, None], np.broadcast_to(angles, (40, 360)))
     ref_range, ref_material = _reference(room, cells, 360, 12.0)
-    # Exact diagonals from a cell centre pass through cell corners, where either neighbour is
-    # a valid first hit up to rounding: compare the other bearings exactly.
-    generic = np.arange(360) % 45 != 0
-    np.testing.assert_array_equal(material[:, generic], ref_material[:, generic])
-    np.testing.assert_allclose(ranges[:, generic], ref_range[:, generic], atol=6e-4)  # stored in mm
+    np.testing.assert_array_equal(material, ref_material)
+    np.testing.assert_allclose(ranges, ref_range, atol=6e-4)  # stored in mm
 
 
 def test_cells_are_cast_once_and_obstacles_never(room):

@@ -125,7 +125,9 @@ def test_categorical_fast_path_equals_general_combination(room, combination):
     )
     geo = ScanGeometry(poses, _observation(), PanoramaCache(room, 360, 12.0))
     general = combine(None, model.probabilities(geo), 0.0, 0.7, combination, 0.3)
-    fast = combine_categorical(model.table(geo.obs), model.categories(geo), 0.7, combination, 0.3)
+    fast = combine_categorical(
+        model.table(geo.obs), lambda t: model.summed(geo, t), 0.7, combination, 0.3
+    )
     np.testing.assert_allclose(fast, general, rtol=1e-12)
 
 
