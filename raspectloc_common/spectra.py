@@ -3,12 +3,10 @@
 Pipeline order (``Preprocessor.apply``): resample -> despike -> baseline -> clip -> normalise.
 Despiking comes first because a cosmic spike would pull a least-squares baseline up.
 
-Baseline methods: ``modpoly`` runs batched over all rows here (the same iterations as
-pybaselines 1.2.1's ``Baseline.modpoly``, checked against it in tests); ``asls``, ``airpls``
-and ``snip`` call one ``pybaselines.Baseline`` object (built once per axis) row by row, which
-is 5-10x slower (benchmarks/reports/2026-12-14-similarity.md has the timings behind the
-default). A batched Whittaker solve through scipy's ``solveh_banded`` on the stacked rows was
-tried and was slower still (15 ms per solve for 361 x 512), so it is not used.
+Despiking and the default ``modpoly`` baseline run per row in compiled kernels
+(``_spectra_kernels``, numba), with numpy versions giving the same results when numba is
+missing (``_despike``, ``_baseline``); the pybaselines methods run row by row. Timings and the
+classification accuracy behind the defaults: benchmarks/reports/2026-12-14-preprocessing.md.
 """
 
 from __future__ import annotations
@@ -18,8 +16,13 @@ from typing import Literal
 
 import numpy as np
 
+from raspectloc_common import _spectra_kernels
+from raspectloc_common._baseline import BaselineRemover
+from raspectloc_common._despike import despike_numpy
+
 BaselineMethod = Literal["none", "modpoly", "asls", "airpls", "snip"]
 Normalisation = Literal["none", "sum", "max", "vector"]
+_DEFAULT_MAX_ITER = {"modpoly": 3, "asls": 100, "airpls": 100}  # see BaselineParams.max_iter
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,15 +145,20 @@ def resample(
 class BaselineParams:
     """Baseline removal: algorithm name (pybaselines' names) and its parameters."""
 
-    # Default modpoly order 5: 22 ms for the whole pipeline on 361 x 512 (asls 131, airpls 127),
-    # residual at the shot-noise floor; order 3 left broad residue that broke Wasserstein
-    # matching (benchmarks/reports/2026-12-14-similarity.md).
+    # Default modpoly order 5 (chosen before the kernels: 22 ms then for 361 x 512, asls 131,
+    # airpls 127): residual at the shot-noise floor; order 3 left broad residue that broke
+    # Wasserstein matching (benchmarks/reports/2026-12-14-similarity.md).
     method: BaselineMethod = "modpoly"
     poly_order: int = 5  # modpoly: polynomial order (Lieber & Mahadevan-Jansen 2003)
     lam: float = 1e5  # asls/airpls: Whittaker smoothing lambda (Eilers 2003), index-based
     p: float = 0.01  # asls: asymmetry weight for points above the baseline
     half_window: int = 40  # snip: max half window [bins] (Ryan et al. 1988)
-    max_iter: int = 100  # modpoly/asls/airpls: iteration cap
+    # None: 3 refits for modpoly, 100 for asls and airpls. Modpoly's 3 gives 2.3 ms for the
+    # whole pipeline on (361, 512) with the kernels and the best classification accuracy that
+    # still removes fluorescence to the test's bound (fewer refits scored higher but left
+    # twice the residue; 100, the old default, scored lowest for Wasserstein and Mod.L2: 0.934
+    # and 0.962 against 0.958 and 0.979); benchmarks/reports/2026-12-14-preprocessing.md.
+    max_iter: int | None = None  # modpoly/asls/airpls: iteration cap (None: per method)
     tol: float = 1e-3  # modpoly/asls/airpls: exit criterion (pybaselines' meaning)
 
     def __post_init__(self) -> None:
@@ -162,8 +170,15 @@ class BaselineParams:
             raise ValueError(f"p: must be in (0, 1), got {self.p}")
         if self.half_window < 1:
             raise ValueError(f"half_window: must be >= 1, got {self.half_window}")
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter: must be >= 1, got {self.max_iter}")
+        if self.max_iter is not None and self.max_iter < 1:
+            raise ValueError(f"max_iter: must be >= 1 or None, got {self.max_iter}")
+
+    @property
+    def iterations(self) -> int:
+        """The iteration cap in force: ``max_iter``, or the method's default when None."""
+        if self.max_iter is not None:
+            return self.max_iter
+        return _DEFAULT_MAX_ITER.get(self.method, 1)
         if not self.tol > 0:
             raise ValueError(f"tol: must be > 0, got {self.tol}")
 
@@ -184,7 +199,7 @@ class DespikeParams:
     enabled: bool = True
     threshold: float = 8.0  # modified z-score limit on first differences
     window: int = 3  # half width [bins] of the replacement neighbourhood
-    max_width: int = 2  # widest spike [bins]; cosmic rays hit 1-2 detector columns
+    max_width: int = 3  # widest spike [bins]; cosmic rays hit 1-3 detector columns (the sim presets make 1-3)
 
     def __post_init__(self) -> None:
         if not self.threshold > 0:
@@ -220,7 +235,9 @@ class PreprocessingParams:
     resample: ResampleParams | None = None  # None: keep the input axis
     despike: DespikeParams = field(default_factory=DespikeParams)
     baseline: BaselineParams = field(default_factory=BaselineParams)
-    clip_negative: bool = True  # set values < 0 to 0 after baseline removal
+    # Set values < 0 to 0 after baseline removal (and those within rounding of 0: below 1e-10
+    # of the row's largest |value|, so a flat or saturated row becomes all zero).
+    clip_negative: bool = True
     normalise: Normalisation = "sum"
 
     def __post_init__(self) -> None:
@@ -236,38 +253,10 @@ def despike(spectra: np.ndarray, params: DespikeParams | None = None) -> np.ndar
     y = np.asarray(spectra, dtype=np.float64)
     if y.ndim != 2 or y.shape[1] < 3:
         raise ValueError(f"spectra: expected shape (k, n >= 3), got {y.shape}")
-    d = np.diff(y, axis=1)
-    med = np.median(d, axis=1, keepdims=True)
-    mad = np.median(np.abs(d - med), axis=1, keepdims=True)
-    # A row with MAD 0 (flat or mostly flat) has no usable noise scale: no spikes there.
-    z = np.divide(0.6745 * (d - med), mad, out=np.zeros_like(d), where=mad > 0)
-    t = params.threshold
-    up, down, quiet = z > t, z < -t, np.abs(z) < t
-    spike = np.zeros(y.shape, dtype=bool)
-    n = y.shape[1]
-    for w in range(1, params.max_width + 1):
-        # Run y[i : i + w], i in 2..n - w - 2: rise d[i - 1], fall d[i + w - 1], and quiet
-        # d[i - 2], d[i + w] on either side. Real peaks rise over several outlying steps.
-        hit = up[:, 1 : n - w - 2] & down[:, w + 1 : n - 2]
-        hit &= quiet[:, : n - w - 3] & quiet[:, w + 2 : n - 1]
-        for j in range(w):
-            spike[:, 2 + j : n - w - 1 + j] |= hit
-    if not spike.any():
-        return y.copy()
-    good = (~spike).astype(np.float64)
-    sums = _window_sum(y * good, params.window)
-    counts = _window_sum(good, params.window)
-    repl = np.divide(sums, counts, out=y.copy(), where=counts > 0)
-    return np.where(spike, repl, y)
-
-
-def _window_sum(a: np.ndarray, h: int) -> np.ndarray:
-    """Sum of ``a`` (k, n) over index windows [i - h, i + h] clipped to the row."""
-    c = np.zeros((a.shape[0], a.shape[1] + 1))
-    np.cumsum(a, axis=1, out=c[:, 1:])
-    idx = np.arange(a.shape[1])
-    lo, hi = np.clip(idx - h, 0, a.shape[1]), np.clip(idx + h + 1, 0, a.shape[1])
-    return c[:, hi] - c[:, lo]
+    args = (params.threshold, params.window, params.max_width)
+    if _spectra_kernels.available:
+        return _spectra_kernels.despike_rows(np.ascontiguousarray(y), *args)
+    return despike_numpy(y, *args)
 
 
 def normalise(spectra: np.ndarray, how: Normalisation) -> np.ndarray:
@@ -295,13 +284,17 @@ class Preprocessor:
 
     Build once (it precomputes the resampling, polynomial and pybaselines setup) and call
     ``apply`` for map spectra and observations alike. ``output_axis`` is the result's axis.
+    With numba and a ``none`` or ``modpoly`` baseline, despike -> baseline -> clip ->
+    normalise run as one compiled pass per row (2.3 ms for (361, 512) against 73 ms before).
     """
 
     def __init__(self, params: PreprocessingParams, axis: SpectralAxis) -> None:
         self.params = params
         self.axis = axis
         self.output_axis = params.resample.axis() if params.resample else axis
-        self._baseline = _BaselineRemover(params.baseline, self.output_axis)
+        self._baseline = BaselineRemover(params.baseline, self.output_axis)
+        # One compiled pass per row when every stage has a kernel (the default pipeline).
+        self._fused = _spectra_kernels.available and params.baseline.method in ("none", "modpoly")
 
     def apply(self, spectra: np.ndarray) -> np.ndarray:
         """spectra : (k, axis.n) or (axis.n,) -> new array (k, output_axis.n) or (output_axis.n,).
@@ -312,64 +305,28 @@ class Preprocessor:
         p = self.params
         if p.resample is not None:
             y = resample(y, self.axis, self.output_axis)
+        if self._fused:
+            y = self._apply_fused(y)
+            return y[0] if was_1d else y
         if p.despike.enabled:
             y = despike(y, p.despike)
-        y = y - self._baseline(y)
+        resid = y - self._baseline(y)
         if p.clip_negative:
-            y = np.maximum(y, 0.0)
+            floor = _spectra_kernels.CLIP_FLOOR * np.abs(y).max(axis=1, keepdims=True)
+            resid = np.where(resid > floor, resid, 0.0)
+        y = resid
         y = normalise(y, p.normalise)
         return y[0] if was_1d else y
 
-
-class _BaselineRemover:
-    """Baseline estimate for (k, n) rows on one axis, with the per-axis setup done once."""
-
-    def __init__(self, params: BaselineParams, axis: SpectralAxis) -> None:
-        self.params = params
-        self.n = axis.n
-        if params.method == "modpoly":
-            x = axis.wavenumbers
-            u = 2.0 * (x - x[0]) / (x[-1] - x[0]) - 1.0  # pybaselines maps x onto [-1, 1]
-            self._vander = np.polynomial.polynomial.polyvander(u, params.poly_order)
-            self._pinv = np.linalg.pinv(self._vander)
-        elif params.method in ("asls", "airpls", "snip"):
-            from pybaselines import Baseline
-
-            self._pyb = Baseline(axis.wavenumbers, check_finite=False, assume_sorted=True)
-
-    def __call__(self, y: np.ndarray) -> np.ndarray:
-        m = self.params.method
-        if m == "none":
-            return np.zeros_like(y)
-        if m == "modpoly":
-            return self._modpoly(y)
-        return np.array([self._one_row(r) for r in y]).reshape(y.shape)
-
-    def _one_row(self, row: np.ndarray) -> np.ndarray:
-        p = self.params
-        if p.method == "asls":
-            return self._pyb.asls(row, lam=p.lam, p=p.p, max_iter=p.max_iter, tol=p.tol)[0]
-        if p.method == "airpls":
-            return self._pyb.airpls(row, lam=p.lam, max_iter=p.max_iter, tol=p.tol)[0]
-        return self._pyb.snip(row, max_half_window=p.half_window)[0]
-
-    def _modpoly(self, y: np.ndarray) -> np.ndarray:
-        """Modified polyfit (Lieber 2003): refit to min(y, fit) until the fit settles."""
-        p = self.params
-        work = y.copy()
-        base = (work @ self._pinv.T) @ self._vander.T
-        active = np.arange(y.shape[0])
-        for _ in range(p.max_iter):
-            cur = np.minimum(work[active], base[active])
-            work[active] = cur
-            new = (cur @ self._pinv.T) @ self._vander.T
-            change = _row_norm(new - base[active]) / np.maximum(_row_norm(base[active]), 1e-300)
-            base[active] = new
-            active = active[change >= p.tol]
-            if active.size == 0:
-                break
-        return base
+    def _apply_fused(self, y: np.ndarray) -> np.ndarray:
+        p, b = self.params, self.params.baseline
+        ds = p.despike
+        spike_args = (float(ds.threshold), ds.window if ds.enabled else 0, ds.max_width)
+        qt = self._baseline.qt if b.method == "modpoly" else np.empty((0, y.shape[1]))
+        norm = _NORM_CODES[p.normalise]
+        return _spectra_kernels.pipeline_rows(
+            np.ascontiguousarray(y), spike_args, qt, b.iterations, b.tol, p.clip_negative, norm
+        )
 
 
-def _row_norm(a: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", a, a))
+_NORM_CODES = {"none": 0, "sum": 1, "max": 2, "vector": 3}

@@ -7,6 +7,8 @@ import pytest
 import yaml
 from pybaselines import Baseline
 
+from raspectloc_common import _spectra_kernels
+from raspectloc_common._despike import despike_numpy
 from raspectloc_common.config import from_mapping
 from raspectloc_common.errors import ConfigError
 from raspectloc_common.spectra import (
@@ -103,21 +105,111 @@ def test_despike_flat_row_and_params():
         DespikeParams(threshold=0)
 
 
+needs_numba = pytest.mark.skipif(not _spectra_kernels.available, reason="numba not installed")
+
+
+@needs_numba
+@pytest.mark.parametrize("m", [1, 2, 3, 4, 7, 8, 64, 255, 256, 511, 512, 1000])
+def test_kernel_median_matches_numpy(m):
+    rng = np.random.default_rng(m)
+    cases = [rng.normal(size=m), rng.integers(-3, 4, m).astype(float), np.zeros(m)]
+    cases += [np.arange(m, dtype=float)[::-1], np.cumsum(rng.exponential(size=m))]
+    cases.append(np.where(np.arange(m) % 7 == 0, 100.0, 0.0))
+    for a in cases:
+        got = _spectra_kernels._median(a.copy(), m)
+        assert got == np.median(a), (m, a[:5])
+
+
+def _spiky_counts(rng, k=40, n=200):
+    """Integer counts (many equal differences) with peaks, spikes 1-3 bins wide, flat rows."""
+    x = np.arange(n)
+    y = rng.poisson(300 + 2000 * np.exp(-(((x - 0.4 * n) / 2.5) ** 2)), (k, n)).astype(float)
+    for r in range(0, k, 2):
+        at, width = rng.integers(3, n - 6), rng.integers(1, 4)
+        y[r, at : at + width] += rng.uniform(2000, 20000)
+    y[3] = 0.0
+    y[5] = 7.0
+    y[7, ::2] = 0.0  # MAD 0 with many outliers
+    return y
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "params",
+    [
+        DespikeParams(),
+        DespikeParams(threshold=3.0, window=1, max_width=1),
+        DespikeParams(threshold=5.0, window=5, max_width=5),
+    ],
+)
+def test_despike_kernel_matches_numpy_version(params):
+    y = _spiky_counts(np.random.default_rng(6))
+    y = np.vstack([y, np.random.default_rng(7).normal(0, 1, (5, 200))])
+    got = despike(y, params)
+    ref = despike_numpy(y, params.threshold, params.window, params.max_width)
+    np.testing.assert_array_equal(got, ref)
+    assert (got != y).any()  # the cases exercise replacement
+    odd = despike(y[:, :199], params)  # odd n: even-length differences, two-value median
+    np.testing.assert_array_equal(
+        odd, despike_numpy(y[:, :199], params.threshold, params.window, params.max_width)
+    )
+
+
+@needs_numba
+@pytest.mark.parametrize("normalise_how", ["none", "sum", "max", "vector"])
+@pytest.mark.parametrize("method", ["modpoly", "none"])
+@pytest.mark.parametrize("spikes", [True, False])
+def test_fused_pipeline_matches_stagewise_numpy(normalise_how, method, spikes, monkeypatch):
+    y = _spiky_counts(np.random.default_rng(8), n=AXIS.n)
+    y[9] = -5.0  # clipped to zero, then an all-zero row
+    y[11] = 65535.0  # saturated: the fit's rounding noise must not survive the clip
+    params = PreprocessingParams(
+        despike=DespikeParams(enabled=spikes),
+        baseline=BaselineParams(method=method, max_iter=7),
+        clip_negative=normalise_how != "max",
+        normalise=normalise_how,
+    )
+    got = Preprocessor(params, AXIS).apply(y)
+    monkeypatch.setattr(_spectra_kernels, "available", False)
+    ref = Preprocessor(params, AXIS).apply(y)
+    if not params.clip_negative and method == "modpoly":
+        # Unclipped, a flat row's residual is the fit's rounding noise, scaled up to 1 by
+        # "max": not comparable between implementations.
+        keep = np.setdiff1d(np.arange(len(y)), [5, 9, 11])
+        got, ref = got[keep], ref[keep]
+    scale = np.abs(ref).max(axis=1, keepdims=True) + 1e-300
+    np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-12)
+    zero = (ref == 0).all(axis=1)
+    assert ((got == 0).all(axis=1) == zero).all()
+    if params.clip_negative and method == "modpoly":
+        assert zero[[3, 5, 9, 11]].all()
+    assert zero.sum() < 6
+
+
+@pytest.mark.parametrize("kernels", [True, False], ids=["numba", "numpy"])
 @pytest.mark.parametrize(
     ("method", "kwargs"),
     [
-        ("modpoly", {"poly_order": 5, "max_iter": 100}),
-        ("asls", {"lam": 1e5, "p": 0.01, "max_iter": 100}),
-        ("airpls", {"lam": 1e5, "max_iter": 100}),
+        ("modpoly", {"poly_order": 5, "max_iter": 100, "tol": 1e-3}),
+        ("modpoly", {"poly_order": 5, "max_iter": 5, "tol": 1e-3}),
+        ("modpoly", {"poly_order": 5, "max_iter": 1, "tol": 1e-3}),
+        ("modpoly", {"poly_order": 3, "max_iter": 50, "tol": 1e-2}),
+        ("modpoly", {"poly_order": 10, "max_iter": 20, "tol": 1e-4}),
+        ("asls", {"lam": 1e5, "p": 0.01, "max_iter": 100, "tol": 1e-3}),
+        ("airpls", {"lam": 1e5, "max_iter": 100, "tol": 1e-3}),
         ("snip", {"max_half_window": 40}),
     ],
 )
-def test_baseline_matches_pybaselines(method, kwargs):
+def test_baseline_matches_pybaselines(method, kwargs, kernels, monkeypatch):
+    monkeypatch.setattr(_spectra_kernels, "available", kernels and _spectra_kernels.available)
     rng = np.random.default_rng(2)
     y = _raman(AXIS) + _fluorescence(AXIS) + rng.normal(0, 20, (3, AXIS.n))
+    ours = {k: v for k, v in kwargs.items() if k != "max_half_window"}
+    if method == "snip":
+        ours["half_window"] = kwargs["max_half_window"]
     params = PreprocessingParams(
         despike=DespikeParams(enabled=False),
-        baseline=BaselineParams(method=method),
+        baseline=BaselineParams(method=method, **ours),
         clip_negative=False,
         normalise="none",
     )
@@ -125,6 +217,29 @@ def test_baseline_matches_pybaselines(method, kwargs):
     fitter = Baseline(AXIS.wavenumbers)
     ref = [row - getattr(fitter, method)(row, **kwargs)[0] for row in y]
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
+
+
+def test_modpoly_defaults_match_pybaselines_with_the_same_settings():
+    b = BaselineParams()
+    rng = np.random.default_rng(5)
+    y = rng.poisson(_raman(AXIS) + _fluorescence(AXIS), (4, AXIS.n)).astype(float)
+    params = PreprocessingParams(despike=DespikeParams(enabled=False), normalise="none")
+    got = Preprocessor(params, AXIS).apply(y)
+    fitter = Baseline(AXIS.wavenumbers)
+    it = b.iterations
+    fits = [fitter.modpoly(r, poly_order=b.poly_order, max_iter=it, tol=b.tol) for r in y]
+    np.testing.assert_allclose(got, np.maximum(y - [f[0] for f in fits], 0), rtol=0, atol=1e-6)
+    # The default stops on max_iter, not tol, for these rows: the cap is what is compared.
+    assert all(len(f[1]["tol_history"]) == it for f in fits)
+
+
+def test_max_iter_default_is_per_method():
+    assert BaselineParams().iterations == 3  # modpoly (the benchmark report's choice)
+    assert BaselineParams(method="asls").iterations == 100
+    assert BaselineParams(method="airpls", max_iter=7).iterations == 7
+    assert from_mapping(BaselineParams, {"max_iter": None}, "x").iterations == 3
+    with pytest.raises(ValueError, match="max_iter: must be >= 1 or None, got 0"):
+        BaselineParams(max_iter=0)
 
 
 def test_default_removes_broad_fluorescence():
@@ -135,7 +250,7 @@ def test_default_removes_broad_fluorescence():
     out = Preprocessor(params, AXIS).apply(y)
     # The mean of 20 rows averages shot noise (0.02 of the peak per row) down to ~0.005.
     rms = np.sqrt(np.mean((out.mean(axis=0) - peaks) ** 2)) / peaks.max()
-    assert rms < 0.04, rms  # measured 0.026; order 3 leaves 0.046
+    assert rms < 0.04, rms  # measured 0.0355 (3 refits; 0.026 converged); order 3 leaves more
     order3 = PreprocessingParams(
         baseline=BaselineParams(poly_order=3), clip_negative=False, normalise="none"
     )
