@@ -1,6 +1,6 @@
 """Baseline estimation behind ``spectra.Preprocessor`` (see BaselineParams for the methods).
 
-``modpoly`` runs per row in the compiled ``_spectra_kernels.modpoly_rows`` (numpy's batched
+``modpoly`` runs per row in the compiled ``_compiled().modpoly_rows`` (numpy's batched
 fallback below when numba is missing); both follow pybaselines 1.2.1's ``Baseline.modpoly``
 (the same iterations and exit test, checked against it in tests). ``asls``, ``airpls`` and
 ``snip`` call one ``pybaselines.Baseline`` object (built once per axis) row by row, which
@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from raspectloc_common import _spectra_kernels
 
 if TYPE_CHECKING:
     from raspectloc_common.spectra import BaselineParams, SpectralAxis
@@ -47,9 +46,9 @@ class BaselineRemover:
             return np.zeros_like(y)
         if m == "modpoly":
             p = self.params
-            if _spectra_kernels.available:
+            if _compiled().available:
                 y = np.ascontiguousarray(y, dtype=np.float64)
-                return _spectra_kernels.modpoly_rows(y, self.qt, p.iterations, p.tol)
+                return _compiled().modpoly_rows(y, self.qt, p.iterations, p.tol)
             return self._modpoly_numpy(y)
         return np.array([self._one_row(r) for r in y]).reshape(y.shape)
 
@@ -83,3 +82,11 @@ class BaselineRemover:
 
 def _row_norm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", a, a))
+
+
+def _compiled():
+    """The numba kernels, imported on first use: numba imports scipy, and the probe's import
+    path (messages -> spectra) must stay free of it."""
+    from raspectloc_common import _spectra_kernels
+
+    return _spectra_kernels

@@ -16,7 +16,6 @@ from typing import Literal
 
 import numpy as np
 
-from raspectloc_common import _spectra_kernels
 from raspectloc_common._baseline import BaselineRemover
 from raspectloc_common._despike import despike_numpy
 
@@ -254,8 +253,8 @@ def despike(spectra: np.ndarray, params: DespikeParams | None = None) -> np.ndar
     if y.ndim != 2 or y.shape[1] < 3:
         raise ValueError(f"spectra: expected shape (k, n >= 3), got {y.shape}")
     args = (params.threshold, params.window, params.max_width)
-    if _spectra_kernels.available:
-        return _spectra_kernels.despike_rows(np.ascontiguousarray(y), *args)
+    if _compiled().available:
+        return _compiled().despike_rows(np.ascontiguousarray(y), *args)
     return despike_numpy(y, *args)
 
 
@@ -294,7 +293,7 @@ class Preprocessor:
         self.output_axis = params.resample.axis() if params.resample else axis
         self._baseline = BaselineRemover(params.baseline, self.output_axis)
         # One compiled pass per row when every stage has a kernel (the default pipeline).
-        self._fused = _spectra_kernels.available and params.baseline.method in ("none", "modpoly")
+        self._fused = _compiled().available and params.baseline.method in ("none", "modpoly")
 
     def apply(self, spectra: np.ndarray) -> np.ndarray:
         """spectra : (k, axis.n) or (axis.n,) -> new array (k, output_axis.n) or (output_axis.n,).
@@ -312,7 +311,7 @@ class Preprocessor:
             y = despike(y, p.despike)
         resid = y - self._baseline(y)
         if p.clip_negative:
-            floor = _spectra_kernels.CLIP_FLOOR * np.abs(y).max(axis=1, keepdims=True)
+            floor = _compiled().CLIP_FLOOR * np.abs(y).max(axis=1, keepdims=True)
             resid = np.where(resid > floor, resid, 0.0)
         y = resid
         y = normalise(y, p.normalise)
@@ -324,9 +323,17 @@ class Preprocessor:
         spike_args = (float(ds.threshold), ds.window if ds.enabled else 0, ds.max_width)
         qt = self._baseline.qt if b.method == "modpoly" else np.empty((0, y.shape[1]))
         norm = _NORM_CODES[p.normalise]
-        return _spectra_kernels.pipeline_rows(
+        return _compiled().pipeline_rows(
             np.ascontiguousarray(y), spike_args, qt, b.iterations, b.tol, p.clip_negative, norm
         )
 
 
 _NORM_CODES = {"none": 0, "sum": 1, "max": 2, "vector": 3}
+
+
+def _compiled():
+    """The numba kernels, imported on first use: numba imports scipy, and the probe's import
+    path (messages -> spectra) must stay free of it."""
+    from raspectloc_common import _spectra_kernels
+
+    return _spectra_kernels
