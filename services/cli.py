@@ -26,12 +26,28 @@ from raspectloc_common.errors import RaSpectLocError  # noqa: E402
 # name -> (module, one-line help). Order is the order shown in --help.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.tools.demo_cli", "run the simulated demo on the embedded hotel map"),
+    "up": ("services.supervisor.cli", "run a deployment (router, services, restarts, logs)"),
     "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
     "localise": (
         "services.tools.localise_cli",
         "run the localiser offline over a simulated scenario",
     ),
+    "probe": ("services.probe.cli", "the Raman probe service (sim driver), publishes probe scans"),
+    "probe-emulator": (
+        "services.probe.emulator_cli",
+        "an emulated serial Raman head on a pseudo-terminal (for the serial driver)",
+    ),
+    "odometry": (
+        "services.odometry.cli",
+        "the odometry service (sim route or TUM replay), publishes odometry, truth and clock",
+    ),
+    "record": ("services.recorder.cli", "record bus traffic to an MCAP file"),
+    "recorder": ("services.recorder.cli", "the recorder service (--config FILE --name NAME)"),
+    "replay": ("services.replay.cli", "republish an MCAP recording with its original timing"),
+    "info": ("services.tools.info_cli", "summarise, check and recover MCAP recordings"),
+    "localiser": ("services.localiser.cli", "run the localiser service (the filter behind Zenoh)"),
+    "viewer": ("services.viewer.cli", "log the localiser's bus traffic to rerun (.rrd or live)"),
 }
 
 

@@ -1,0 +1,113 @@
+"""Run the odometry service: publish odometry on <root>/odom (and, simulated, truth and clock).
+
+The config file (YAML) has two sections: `bus` (how to join Zenoh: BusConfig fields mode,
+connect, listen, root, ...) and `odometry` (source, block, and the source's own sub-section
+named after it). Unknown keys are errors. Relative paths are taken from the working
+directory. --root, --connect and --name override the file.
+
+Example 1, the simulated robot (the probe sim must get the same map, route, preset and seed):
+
+  bus:
+    mode: client
+    connect: [tcp/127.0.0.1:7447]
+    root: rsl/robot
+  odometry:
+    source: sim                  # sources: sim, tum
+    block: true                  # wait on congestion instead of dropping a message
+    sim:
+      map: maps/hotel
+      route:                     # or: tum: route.tum (a truth trajectory, map frame)
+        waypoints: [[2.0, 7.5], [10.0, 7.5]]
+        speed_m_s: 0.5           # driving speed [m/s]
+        turn_rate_rad_s: 0.5     # turning in place at the corners [rad/s]
+      preset: paper              # built-in name or a preset YAML file
+      seed: 0
+      with_ranges: false         # accepted for symmetry with the probe; unused here
+      speed: 4.0                 # sim time per wall time
+      lockstep: false            # true: hold the clock after each scan until the
+                                 # localiser's Diagnostics report scans_processed
+      lockstep_timeout_s: 60.0   # lock-step: exit 1 after this long without progress
+      lockstep_service: ""       # count only Diagnostics from this service (empty = any)
+      start_delay_s: 1.0         # wall time between ready and the first tick
+      wait_for: []               # services whose health tokens must be up first
+      end_hold_s: 0.5            # stay up this long after the final clock
+
+Example 2, replaying a TUM file as odometry:
+
+  odometry:
+    source: tum
+    tum:
+      file: odom.tum
+      rate: 1.0                  # file time per wall time
+      frame: odom                # frame name written in the headers
+
+Keys (under the root): publishes odom (Odometry), sim/truth (Truth) and sim/clock (Clock,
+sim only); lock-step subscribes loc/diagnostics; health token @health/<name>. The sim source
+publishes odometry up to a stamp (plus one sample) before the clock tick for that stamp, and
+exits 0 after the final clock; SIGINT or SIGTERM also stop it cleanly (exit 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from raspectloc_common import keys
+from raspectloc_common.bus import BusConfig
+from raspectloc_common.config import from_mapping, load_yaml
+from raspectloc_common.errors import ConfigError
+
+SECTION = "odometry"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, type=Path, help="service config (YAML)")
+    parser.add_argument("--root", help="key root, e.g. rsl/robot (overrides bus.root)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
+        "overrides bus.connect)",
+    )
+    parser.add_argument(
+        "--name", default=SECTION, help=f"service name for the health token (default {SECTION})"
+    )
+
+
+def load_config(path: Path, args: argparse.Namespace) -> tuple[BusConfig, Any]:
+    """(BusConfig, raw service section) from ``path``, with the command-line overrides."""
+    data = load_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'bus' and '{SECTION}' sections")
+    unknown = sorted(set(data) - {"bus", SECTION})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: bus, {SECTION})")
+    bus = data.get("bus") or {}
+    if not isinstance(bus, dict):
+        raise ConfigError(f"{path}: bus: expected a mapping, got {type(bus).__name__}")
+    bus = dict(bus)
+    if args.root:
+        bus["root"] = args.root
+    if args.connect:
+        bus["connect"] = list(args.connect)
+    return from_mapping(BusConfig, bus, f"{path}: bus"), data.get(SECTION)
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    from services.odometry.service import main, parse_section
+
+    name = keys.validate_chunk(args.name, "--name")
+    bus_config, section = load_config(args.config, args)
+    params, source_params = parse_section(section, f"{args.config}: {SECTION}")
+    logging.getLogger(__name__).info("starting %s (source %s)", name, params.source)
+    return main(params, source_params, bus_config, name, stop)

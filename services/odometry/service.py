@@ -1,0 +1,70 @@
+"""The odometry service: a source from ``sources.SOURCES`` behind Zenoh (see the package doc)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from raspectloc_common import keys
+from raspectloc_common.bus import BusConfig, open_session
+from raspectloc_common.config import from_mapping
+from raspectloc_common.errors import ConfigError
+from services.odometry.sources import SOURCES
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OdometryServiceParams:
+    """The ``odometry:`` section (besides the source's own sub-section, named after it)."""
+
+    source: str = "sim"
+    """Source name, one of sources.SOURCES."""
+    block: bool = True
+    """Wait when the network is congested instead of dropping a message (lock-step needs it)."""
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ValueError(f"source: {self.source!r} is not one of {', '.join(SOURCES)}")
+
+
+def parse_section(
+    section: Mapping[str, Any] | None, where: str
+) -> tuple[OdometryServiceParams, Any]:
+    """The service params and the chosen source's params from the ``odometry:`` mapping."""
+    if not isinstance(section, Mapping | None):
+        raise ConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
+    data = dict(section or {})
+    source_sections = {name: data.pop(name) for name in SOURCES if name in data}
+    params = from_mapping(OdometryServiceParams, data, where)
+    for name in source_sections:
+        if name != params.source:
+            raise ConfigError(f"{where}.{name}: given, but the source is {params.source!r}")
+    spec = SOURCES[params.source]
+    source_params = from_mapping(
+        spec.params, source_sections.get(params.source), f"{where}.{params.source}"
+    )
+    return params, source_params
+
+
+def main(
+    params: OdometryServiceParams,
+    source_params: Any,
+    bus_config: BusConfig,
+    name: str,
+    stop: threading.Event,
+) -> int:
+    """Run the source until it ends or ``stop`` is set; returns the exit status (0)."""
+    source = SOURCES[params.source].build(source_params)
+    if stop.is_set():
+        return 0
+    with open_session(bus_config) as bus:
+        source.declare(bus)
+        bus.liveliness_token(name)
+        log.info("ready: source %s publishing on %s", params.source, bus.key(keys.ODOM))
+        source.run(bus, stop, params.block)
+    log.info("stopped" if stop.is_set() else "finished")
+    return 0

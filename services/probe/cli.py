@@ -1,0 +1,101 @@
+"""Run the Raman probe service: publish probe scans on <root>/probe/scan.
+
+The config file (YAML) has two sections: `bus` (how to join Zenoh: BusConfig fields mode,
+connect, listen, root, ...) and `probe` (driver, publish mode, and the driver's own
+sub-section named after it). Unknown keys are errors. Relative paths are taken from the
+working directory. --root, --connect and --name override the file.
+
+Example (the simulated probe on the embedded hotel map; the odometry sim must get the same
+map, route, preset and seed):
+
+  bus:
+    mode: client
+    connect: [tcp/127.0.0.1:7447]
+    root: rsl/robot
+  probe:
+    driver: sim                  # drivers: sim
+    publish: per_rotation        # or per_reading (one message per reading)
+    block: true                  # wait on congestion instead of dropping a scan
+    sim:
+      map: maps/hotel
+      route:                     # or: tum: route.tum
+        waypoints: [[2.0, 7.5], [10.0, 7.5]]
+        speed_m_s: 0.5
+        turn_rate_rad_s: 0.5
+      preset: paper              # built-in name or a preset YAML file
+      seed: 0
+      with_ranges: false
+      max_integration_time_s: 10.0   # limits of srv/probe/config
+      max_laser_power_mw: 500.0
+
+Keys (under the root): publishes probe/scan (ProbeScan); subscribes sim/clock (Clock, sim
+driver: scan i is published once the clock reaches its last reading's stamp); serves
+srv/probe/config (ProbeConfigRequest -> ProbeConfigReply, ErrorReply naming the field when a
+value is out of range; laser power 0 = laser off, scans carry no spectra); health token
+@health/<name>. Stops cleanly on SIGINT or SIGTERM (exit 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from raspectloc_common import keys
+from raspectloc_common.bus import BusConfig
+from raspectloc_common.config import from_mapping, load_yaml
+from raspectloc_common.errors import ConfigError
+
+SECTION = "probe"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, type=Path, help="service config (YAML)")
+    parser.add_argument("--root", help="key root, e.g. rsl/robot (overrides bus.root)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
+        "overrides bus.connect)",
+    )
+    parser.add_argument(
+        "--name", default=SECTION, help=f"service name for the health token (default {SECTION})"
+    )
+
+
+def load_config(path: Path, args: argparse.Namespace) -> tuple[BusConfig, Any]:
+    """(BusConfig, raw service section) from ``path``, with the command-line overrides."""
+    data = load_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'bus' and '{SECTION}' sections")
+    unknown = sorted(set(data) - {"bus", SECTION})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: bus, {SECTION})")
+    bus = data.get("bus") or {}
+    if not isinstance(bus, dict):
+        raise ConfigError(f"{path}: bus: expected a mapping, got {type(bus).__name__}")
+    bus = dict(bus)
+    if args.root:
+        bus["root"] = args.root
+    if args.connect:
+        bus["connect"] = list(args.connect)
+    return from_mapping(BusConfig, bus, f"{path}: bus"), data.get(SECTION)
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    from services.probe.service import main, parse_section
+
+    name = keys.validate_chunk(args.name, "--name")
+    bus_config, section = load_config(args.config, args)
+    params, driver_params = parse_section(section, f"{args.config}: {SECTION}")
+    logging.getLogger(__name__).info("starting %s (driver %s)", name, params.driver)
+    return main(params, driver_params, bus_config, name, stop)

@@ -1,0 +1,142 @@
+"""The probe service: a driver from ``drivers.DRIVERS`` behind Zenoh (see the package doc)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+from raspectloc_common import keys
+from raspectloc_common.bus import Bus, BusConfig, open_session
+from raspectloc_common.config import from_mapping
+from raspectloc_common.errors import ConfigError
+from raspectloc_common.messages import (
+    ERR_BAD_REQUEST,
+    Clock,
+    ErrorReply,
+    Header,
+    Message,
+    ProbeConfigReply,
+    ProbeConfigRequest,
+)
+from services.probe.drivers import DRIVERS, DriverContext, ProbeDriver, ScanChunk, SimClock
+
+log = logging.getLogger(__name__)
+
+_POLL_S = 0.1  # longest wait before the loop looks at the stop flag again
+
+
+@dataclass(frozen=True)
+class ProbeServiceParams:
+    """The ``probe:`` section (besides the driver's own sub-section, named after it)."""
+
+    driver: str = "sim"
+    """Driver name, one of drivers.DRIVERS."""
+    publish: Literal["per_rotation", "per_reading"] = "per_rotation"
+    """One ProbeScan per scan (rotation or sweep), or one per reading."""
+    block: bool = True
+    """Wait when the network is congested instead of dropping a scan (lock-step needs it)."""
+
+    def __post_init__(self) -> None:
+        if self.driver not in DRIVERS:
+            raise ValueError(f"driver: {self.driver!r} is not one of {', '.join(DRIVERS)}")
+        if self.publish not in ("per_rotation", "per_reading"):
+            raise ValueError(f"publish: {self.publish!r} is not 'per_rotation' or 'per_reading'")
+
+
+def parse_section(section: Mapping[str, Any] | None, where: str) -> tuple[ProbeServiceParams, Any]:
+    """The service params and the chosen driver's params from the ``probe:`` mapping."""
+    if not isinstance(section, Mapping | None):
+        raise ConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
+    data = dict(section or {})
+    driver_sections = {name: data.pop(name) for name in DRIVERS if name in data}
+    params = from_mapping(ProbeServiceParams, data, where)
+    for name in driver_sections:
+        if name != params.driver:
+            raise ConfigError(f"{where}.{name}: given, but the driver is {params.driver!r}")
+    spec = DRIVERS[params.driver]
+    driver_params = from_mapping(
+        spec.params, driver_sections.get(params.driver), f"{where}.{params.driver}"
+    )
+    return params, driver_params
+
+
+def numbered(chunk: ScanChunk, per_reading: bool) -> Message:
+    """The chunk's ProbeScan with its sequence number.
+
+    per scan: seq = scan index; per reading: seq = scan index * R + reading index.
+    """
+    seq = chunk.scan_index
+    if per_reading:
+        seq = chunk.scan_index * chunk.readings_per_scan + chunk.first_reading
+    header = chunk.scan.header
+    return replace(chunk.scan, header=Header(seq=seq, stamp_ns=header.stamp_ns, frame=header.frame))
+
+
+def config_handler(driver: ProbeDriver):
+    """The srv/probe/config handler: apply a ProbeConfigRequest, reply the settings."""
+
+    def handle(request: ProbeConfigRequest) -> Message:
+        try:
+            settings = driver.configure(request.integration_time_s, request.laser_power_mw)
+        except ValueError as err:
+            return ErrorReply(code=ERR_BAD_REQUEST, message=str(err))
+        return ProbeConfigReply(
+            probe_id=driver.probe_id,
+            integration_time_s=settings.integration_time_s,
+            laser_power_mw=settings.laser_power_mw,
+        )
+
+    return handle
+
+
+def main(
+    params: ProbeServiceParams,
+    driver_params: Any,
+    bus_config: BusConfig,
+    name: str,
+    stop: threading.Event,
+) -> int:
+    """Run the probe service until ``stop`` is set; returns the exit status (0)."""
+    spec = DRIVERS[params.driver]
+    clock = SimClock()
+    per_reading = params.publish == "per_reading"
+    driver = spec.build(driver_params, DriverContext(clock, per_reading))
+    try:
+        if stop.is_set():
+            return 0
+        with open_session(bus_config) as bus:
+            _declare(bus, spec.uses_sim_clock, clock, driver, name)
+            _loop(bus, driver, params, stop)
+    finally:
+        clock.close()
+        driver.close()
+    log.info("stopped")
+    return 0
+
+
+def _declare(bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, name: str) -> None:
+    if uses_clock:
+        bus.subscribe(keys.SIM_CLOCK, Clock, lambda msg: clock.advance(msg.sim_time_ns))
+    bus.queryable(keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver))
+    bus.liveliness_token(name)
+    log.info("ready: %s publishing on %s", driver.probe_id, bus.key(keys.PROBE_SCAN))
+
+
+def _loop(bus: Bus, driver: ProbeDriver, params: ProbeServiceParams, stop: threading.Event) -> None:
+    per_reading = params.publish == "per_reading"
+    said_done = False
+    published = 0
+    while not stop.is_set():
+        chunk = driver.read(_POLL_S)
+        if chunk is None:
+            if driver.finished and not said_done:
+                log.info("route finished after %d messages; idle until stopped", published)
+                said_done = True
+            if driver.finished:
+                stop.wait(_POLL_S)
+            continue
+        bus.publish(keys.PROBE_SCAN, numbered(chunk, per_reading), block=params.block)
+        published += 1
