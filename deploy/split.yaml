@@ -1,0 +1,65 @@
+# Two hosts: the probe and odometry on the robot's small board, the localiser, recorder and
+# viewer on a base computer. Each host runs its own supervisor and router:
+#   base$  raspectloc up deploy/split.yaml --host base
+#   robot$ raspectloc up deploy/split.yaml --host robot
+# The robot's router connects to the base's router; each service connects to its own host's
+# router. Replace 192.168.1.20 with the base's address (it must be reachable from the robot).
+deployment: split
+robot: turtle1                  # key root rsl/turtle1
+workdir: ..
+
+hosts:
+  base:
+    router:
+      listen: [tcp/0.0.0.0:7447]          # the robot's router connects here
+    services: [localiser, recorder, viewer]
+  robot:
+    router:
+      listen: [tcp/127.0.0.1:7447]        # only its own services connect here
+      connect: [tcp/192.168.1.20:7447]    # the base's router
+    services: [probe, odometry]
+
+scenario:
+  map: maps/hotel
+  preset: paper
+  seed: 0
+  route:
+    waypoints: [[1.5, 7.5], [30.0, 7.5], [30.0, 5.0]]
+    speed_m_s: 0.5
+
+services:
+  # ---- host base
+  localiser:
+    kind: localiser
+    health_timeout_s: 60
+    config:
+      initial: {mode: saved, fallback: {mode: global}}
+      state_file: "{run_dir}/localiser-state.json"
+  recorder:
+    kind: recorder
+    optional: true
+    config:
+      output: "{run_dir}/recording.mcap"
+      deployment: "{deployment_file}"
+  viewer:
+    kind: viewer
+    after: [localiser]
+    config:
+      rrd: "{run_dir}/split.rrd"
+
+  # ---- host robot: waits for the base's localiser token (seen through the routers)
+  probe:
+    kind: probe
+    after: [localiser]
+    health_timeout_s: 30
+    config:
+      driver: sim
+  odometry:
+    kind: odometry
+    after: [probe]
+    exit_with: true
+    config:
+      source: sim
+      sim:
+        speed: 2.0
+        start_delay_s: 1.0

@@ -1,0 +1,441 @@
+"""Deployment files: schema, validation (naming file, line and key path) and the run plan.
+
+A deployment (``deploy/*.yaml``) says which services run, in which order, on which host, with
+which configuration, and how the supervisor restarts them. ``load_deployment`` checks the whole
+file before anything starts; every problem is a ``ConfigError`` ``FILE:LINE: key.path: what``.
+The schema is documented in ``deploy/README.md``; the shared ``scenario:`` values are merged
+into the services as ``SCENARIO_TARGETS`` says (a service's own value wins).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from raspectloc_common import keys
+from raspectloc_common.bus import BusConfig
+from raspectloc_common.errors import ConfigError
+from services.supervisor._located import KeyPath, Located, load_located
+
+KINDS = ("probe", "odometry", "localiser", "viewer", "recorder", "replay")
+"""Service kinds: each runs as ``raspectloc <kind> --config FILE --name NAME``."""
+
+SCENARIO_KEYS = ("map", "route", "preset", "seed")
+"""Keys of the shared ``scenario:`` section."""
+
+SCENARIO_TARGETS: Mapping[str, tuple[tuple[str, ...], str | None]] = {
+    "odometry": (("map", "route", "preset", "seed"), "source"),
+    "probe": (("map", "route", "preset", "seed"), "driver"),
+    "localiser": (("map", "preset", "seed"), None),
+    "viewer": (("map",), None),
+    "recorder": (("map",), None),
+}
+"""Kind -> (scenario keys it takes, selector). Without a selector the keys go to the top of the
+service's config section; with one (odometry ``source``, probe ``driver``) they go into the
+``sim:`` sub-section, and only when the selector is ``sim`` (its default). A value the service
+sets itself wins; ``shared: [keys]`` on a service replaces the list (``[]``: take none)."""
+
+PATH_KEYS = ("map", "route")
+"""Config keys holding paths: checked to exist (relative to ``workdir``) before starting."""
+
+_TOP = {"deployment", "root", "robot", "workdir", "router", "hosts", "scenario", "services"}
+_ROUTER = {"listen", "connect"}
+_HOST = {"router", "services"}
+_SERVICE = {
+    "kind", "config", "after", "restart", "exit_with", "health_timeout_s", "stop_timeout_s",
+    "command", "optional", "shared",
+}  # fmt: skip
+_RESTART = {"policy", "limit", "backoff_s", "backoff_max_s"}
+
+
+@dataclass(frozen=True)
+class RestartSpec:
+    """When and how often the supervisor restarts a service that ended."""
+
+    policy: Literal["on-failure", "always", "never"] = "on-failure"
+    """on-failure: restart after a non-zero exit or a lost health token; always: also after 0."""
+    limit: int = 3
+    """Restarts allowed over the whole run; one more failure gives up on the deployment."""
+    backoff_s: float = 0.5
+    """Wait before the first restart [s]; doubled for each further restart."""
+    backoff_max_s: float = 10.0
+    """Longest wait between restarts [s]."""
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    """One service of a deployment, validated."""
+
+    name: str
+    kind: str
+    config: Mapping[str, Any]
+    """The service's config section (scenario values merged in, paths made absolute)."""
+    after: tuple[str, ...] = ()
+    restart: RestartSpec = field(default_factory=RestartSpec)
+    exit_with: bool = False
+    health_timeout_s: float = 30.0
+    stop_timeout_s: float = 5.0
+    command: tuple[str, ...] | None = None
+    """Command replacing ``python -m services.cli <kind>`` ('{python}' = this interpreter)."""
+    host: str | None = None
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """A validated deployment; ``services`` in start (dependency) order."""
+
+    name: str
+    path: Path
+    root: str
+    workdir: Path
+    routers: Mapping[str | None, BusConfig]
+    """Router session per host (key None when the file has no ``hosts:``)."""
+    services: Mapping[str, ServiceSpec]
+    skipped: tuple[str, ...] = ()
+    """Optional services left out because their kind is not installed."""
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        return tuple(h for h in self.routers if h is not None)
+
+    def on_host(self, host: str | None) -> list[ServiceSpec]:
+        """Services this host's supervisor starts, in start order."""
+        return [s for s in self.services.values() if host is None or s.host == host]
+
+    def client_bus(self, host: str | None) -> dict[str, Any]:
+        """The ``bus:`` section a service on ``host`` gets: client of that host's router."""
+        router = self.routers[host]
+        return {
+            "mode": "client",
+            "connect": [_client_endpoint(router.listen[0])],
+            "root": self.root,
+        }
+
+
+def _client_endpoint(listen: str) -> str:
+    """Where a local client reaches a router listening on ``listen`` (any-address -> loopback)."""
+    proto, _, rest = listen.partition("/")
+    rest = rest.replace("0.0.0.0:", "127.0.0.1:", 1).replace("[::]:", "[::1]:", 1)
+    return f"{proto}/{rest}"
+
+
+def installed(kind: str) -> bool:
+    """True if ``raspectloc <kind>`` exists (registered in COMMANDS and its module present)."""
+    from services.cli import COMMANDS
+
+    if kind not in COMMANDS:
+        return False
+    try:
+        return importlib.util.find_spec(COMMANDS[kind][0]) is not None
+    except ImportError:
+        return False
+
+
+def load_deployment(path: str | Path) -> Deployment:
+    """Read and validate the deployment file ``path`` (see the module docstring)."""
+    return _Validator(load_located(path)).deployment()
+
+
+class _Validator:
+    def __init__(self, doc: Located) -> None:
+        self.doc = doc
+
+    def err(self, at: KeyPath, message: str) -> ConfigError:
+        return self.doc.error(at, message)
+
+    def mapping(self, at: KeyPath, value: Any, allowed: set[str] | None) -> dict[str, Any]:
+        if value is None:
+            value = {}
+        if not isinstance(value, Mapping):
+            raise self.err(at, f"expected a mapping, got {type(value).__name__}")
+        for key in value:
+            if not isinstance(key, str):
+                raise self.err(at, f"keys must be strings, got {key!r}")
+            if allowed is not None and key not in allowed:
+                raise self.err(at + (key,), f"unknown key (known: {', '.join(sorted(allowed))})")
+        return dict(value)
+
+    def str_list(self, at: KeyPath, value: Any) -> tuple[str, ...]:
+        if value is None:
+            return ()
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self.err(at, f"expected a list of strings, got {value!r}")
+        return tuple(value)
+
+    def number(self, at: KeyPath, value: Any, low: float, integer: bool = False) -> float:
+        ok = isinstance(value, int) if integer else isinstance(value, int | float)
+        if isinstance(value, bool) or not ok or value < low:
+            what = "an integer" if integer else "a number"
+            raise self.err(at, f"expected {what} >= {low:g}, got {value!r}")
+        return value
+
+    def chunk(self, at: KeyPath, value: Any, what: str) -> str:
+        try:
+            return keys.validate_chunk(value, what)
+        except ConfigError as e:
+            raise self.err(at, str(e)) from None
+
+    # ------------------------------------------------------------------ top level
+
+    def deployment(self) -> Deployment:
+        top = self.mapping((), self.doc.data, _TOP)
+        for required in ("deployment", "services"):
+            if required not in top:
+                raise self.err((), f"missing required key {required!r}")
+        name = self.chunk(("deployment",), top["deployment"], "deployment")
+        root = self.root(top)
+        workdir = self.workdir(top.get("workdir"))
+        scenario = self.scenario(top.get("scenario"), workdir)
+        raw = self.mapping(("services",), top["services"], None)
+        if not raw:
+            raise self.err(("services",), "no services given")
+        services, skipped = {}, []
+        for sname, body in raw.items():
+            spec = self.service(sname, body, scenario, workdir)
+            if spec.optional and not installed(spec.kind) and spec.command is None:
+                skipped.append(sname)
+            else:
+                services[sname] = spec
+        routers, host_of = self.routers(top, set(raw))
+        services = {n: _with_host(s, host_of.get(n)) for n, s in services.items()}
+        order = self.order(services, set(skipped))
+        return Deployment(
+            name, self.doc.path, root, workdir, routers, {n: services[n] for n in order},
+            tuple(skipped),
+        )  # fmt: skip
+
+    def root(self, top: Mapping[str, Any]) -> str:
+        if "root" in top and "robot" in top:
+            raise self.err(("robot",), "give either 'root' or 'robot', not both")
+        try:
+            if "root" in top:
+                return keys.validate_root(top["root"])
+            return keys.root_for(top.get("robot", keys.DEFAULT_ROBOT))
+        except ConfigError as e:
+            raise self.err(("root",) if "root" in top else ("robot",), str(e)) from None
+
+    def workdir(self, value: Any) -> Path:
+        if value is None:
+            return Path.cwd()
+        if not isinstance(value, str):
+            raise self.err(("workdir",), f"expected a path, got {value!r}")
+        folder = (self.doc.path.parent / value).resolve()
+        if not folder.is_dir():
+            raise self.err(("workdir",), f"{folder} is not a folder")
+        return folder
+
+    def scenario(self, value: Any, workdir: Path) -> dict[str, Any]:
+        scenario = self.mapping(("scenario",), value, set(SCENARIO_KEYS))
+        return {k: self.path_value(("scenario", k), k, v, workdir) for k, v in scenario.items()}
+
+    def path_value(self, at: KeyPath, key: str, value: Any, workdir: Path) -> Any:
+        """Check and absolutise a ``map`` folder or ``route`` file; other values unchanged.
+
+        ``route`` may be a RouteParams mapping (``raspectloc_common.sim.route``): its ``tum``
+        file is checked; waypoints pass unchanged.
+        """
+        if key == "route" and isinstance(value, Mapping) and isinstance(value.get("tum"), str):
+            return {**value, "tum": self.path_value(at + ("tum",), key, value["tum"], workdir)}
+        if key not in PATH_KEYS or not isinstance(value, str):
+            return value
+        target = (workdir / value).resolve()
+        if key == "map" and not (target / "map.yaml").is_file():
+            raise self.err(at, f"map folder {target} not found (no map.yaml; paths are "
+                           f"relative to workdir {workdir})")  # fmt: skip
+        if key == "route" and not target.is_file():
+            raise self.err(at, f"route file {target} not found (relative to workdir {workdir})")
+        return str(target)
+
+    # ------------------------------------------------------------------ services
+
+    def service(self, name: Any, body: Any, scenario: Mapping[str, Any], workdir: Path):
+        at: KeyPath = ("services", name)
+        self.chunk(at, name, "service name")
+        body = self.mapping(at, body, _SERVICE)
+        command = body.get("command")
+        if command is not None:
+            command = self.str_list(at + ("command",), command)
+            if not command:
+                raise self.err(at + ("command",), "empty command")
+        kind = body.get("kind")
+        if kind is None and command is None:
+            raise self.err(at, f"missing 'kind' (one of: {', '.join(KINDS)})")
+        if kind is not None and (kind not in KINDS and command is None):
+            raise self.err(at + ("kind",), f"unknown kind {kind!r} (one of: {', '.join(KINDS)})")
+        kind = kind or "service"
+        optional = body.get("optional", False)
+        if not isinstance(optional, bool):
+            raise self.err(at + ("optional",), f"expected true or false, got {optional!r}")
+        if command is None and not optional and not installed(kind):
+            raise self.err(at + ("kind",), f"'raspectloc {kind}' is not installed (mark the "
+                           "service 'optional: true' to run without it)")  # fmt: skip
+        config = self.config(at, body, kind, scenario, workdir)
+        restart = self.restart(at + ("restart",), body.get("restart"))
+        exit_with = body.get("exit_with", False)
+        if not isinstance(exit_with, bool):
+            raise self.err(at + ("exit_with",), f"expected true or false, got {exit_with!r}")
+        if exit_with and restart.policy == "always":
+            raise self.err(at + ("exit_with",), "an exit_with service cannot use policy 'always'")
+        return ServiceSpec(
+            name=name, kind=kind, config=config,
+            after=self.str_list(at + ("after",), body.get("after")),
+            restart=restart, exit_with=exit_with,
+            health_timeout_s=self.number(at + ("health_timeout_s",),
+                                         body.get("health_timeout_s", 30.0), 0.1),
+            stop_timeout_s=self.number(at + ("stop_timeout_s",),
+                                       body.get("stop_timeout_s", 5.0), 0.1),
+            command=command, optional=optional,
+        )  # fmt: skip
+
+    def config(self, at: KeyPath, body: Mapping[str, Any], kind: str, scenario, workdir: Path):
+        config = self.paths(
+            at + ("config",), self.mapping(at + ("config",), body.get("config"), None), workdir
+        )
+        default_shared, selector = SCENARIO_TARGETS.get(kind, ((), None))
+        shared = self.str_list(at + ("shared",), body.get("shared", list(default_shared)))
+        for i, key in enumerate(shared):
+            if key not in SCENARIO_KEYS:
+                raise self.err(at + ("shared", i), f"{key!r} is not a scenario key")
+        target = config
+        if selector is not None:
+            if config.get(selector, "sim") != "sim":
+                shared = ()  # e.g. odometry from a TUM file: no simulated scenario
+            else:
+                sub = config.get("sim")
+                target = dict(self.mapping(at + ("config", "sim"), sub, None)) if sub else {}
+        for key in shared:
+            if key in scenario:
+                target.setdefault(key, scenario[key])
+        if target is not config and target:
+            config["sim"] = target
+        if body.get("command") is None:
+            self.check_with_service(at + ("config",), kind, config)
+        return config
+
+    def paths(self, at: KeyPath, value: Any, workdir: Path) -> Any:
+        """``value`` with every ``map`` / ``route`` inside it checked and absolutised."""
+        if isinstance(value, Mapping):
+            return {
+                k: self.paths(at + (k,), self.path_value(at + (k,), k, v, workdir), workdir)
+                for k, v in value.items()
+            }
+        return value
+
+    def check_with_service(self, at: KeyPath, kind: str, config: dict) -> None:
+        """Let the service check its section now if its module offers ``validate_config``."""
+        from services.cli import COMMANDS
+
+        try:
+            module = importlib.import_module(COMMANDS[kind][0])
+        except (ImportError, KeyError):
+            return  # not installed: reported elsewhere (or optional)
+        check = getattr(module, "validate_config", None)
+        if check is None:
+            return
+        try:
+            check(config)
+        except (ConfigError, ValueError) as e:
+            raise self.err(at, str(e)) from None
+
+    def restart(self, at: KeyPath, value: Any) -> RestartSpec:
+        raw = self.mapping(at, value, _RESTART)
+        policy = raw.get("policy", "on-failure")
+        if policy not in ("on-failure", "always", "never"):
+            raise self.err(at + ("policy",), f"{policy!r} is not on-failure, always or never")
+        return RestartSpec(
+            policy=policy,
+            limit=int(self.number(at + ("limit",), raw.get("limit", 3), 0, integer=True)),
+            backoff_s=self.number(at + ("backoff_s",), raw.get("backoff_s", 0.5), 0.0),
+            backoff_max_s=self.number(at + ("backoff_max_s",), raw.get("backoff_max_s", 10.0), 0),
+        )
+
+    def order(self, services: Mapping[str, ServiceSpec], skipped: set[str]) -> list[str]:
+        """Dependency order (stable: file order among equals); unknown names and cycles fail."""
+        for name, spec in services.items():
+            for i, dep in enumerate(spec.after):
+                if dep not in services and dep not in skipped:
+                    raise self.err(("services", name, "after", i), f"no service named {dep!r}")
+        done: list[str] = []
+        visiting: list[str] = []
+
+        def visit(name: str) -> None:
+            if name in done or name in skipped:
+                return
+            if name in visiting:
+                cycle = visiting[visiting.index(name) :] + [name]
+                raise self.err(
+                    ("services", name, "after"), "dependency cycle: " + " -> ".join(cycle)
+                )
+            visiting.append(name)
+            for dep in services[name].after:
+                visit(dep)
+            visiting.pop()
+            done.append(name)
+
+        for name in services:
+            visit(name)
+        return done
+
+    # ------------------------------------------------------------------ routers and hosts
+
+    def router(self, at: KeyPath, value: Any, root: str = "rsl/robot") -> BusConfig:
+        raw = self.mapping(at, value, _ROUTER)
+        listen = raw.get("listen")
+        if isinstance(listen, str):
+            listen = [listen]
+        connect = raw.get("connect") or []
+        if isinstance(connect, str):
+            connect = [connect]
+        if not listen:
+            raise self.err(at, "missing 'listen' endpoint (e.g. tcp/127.0.0.1:7447)")
+        for i, ep in enumerate(listen):
+            if isinstance(ep, str) and ep.endswith(":0"):
+                raise self.err(at + ("listen", i), "port 0: services need a fixed port to reach")
+        try:
+            return BusConfig(mode="router", listen=tuple(listen), connect=tuple(connect), root=root)
+        except ConfigError as e:
+            key, _, rest = str(e).partition(": ")
+            name, _, index = key.partition("[")
+            sub: KeyPath = (name, int(index[:-1])) if index[:-1].isdigit() else (name,)
+            raise self.err(at + sub, rest or str(e)) from None
+
+    def routers(self, top: Mapping[str, Any], names: set[str]):
+        """Router per host and each service's host; with no ``hosts:`` one router (key None)."""
+        root = self.root(top)
+        if "hosts" not in top:
+            if "router" not in top:
+                raise self.err((), "missing required key 'router'")
+            return {None: self.router(("router",), top["router"], root)}, {}
+        if "router" in top:
+            raise self.err(("router",), "with 'hosts:' give each host its own 'router:'")
+        hosts = self.mapping(("hosts",), top["hosts"], None)
+        routers, host_of = {}, {}
+        for host, body in hosts.items():
+            at: KeyPath = ("hosts", host)
+            self.chunk(at, host, "host name")
+            body = self.mapping(at, body, _HOST)
+            if "router" not in body:
+                raise self.err(at, "missing 'router:'")
+            routers[host] = self.router(at + ("router",), body["router"], root)
+            for i, sname in enumerate(self.str_list(at + ("services",), body.get("services"))):
+                if sname not in names:
+                    raise self.err(at + ("services", i), f"no service named {sname!r}")
+                if sname in host_of:
+                    raise self.err(
+                        at + ("services", i), f"{sname!r} is already on {host_of[sname]!r}"
+                    )
+                host_of[sname] = host
+        for sname in names - set(host_of):
+            raise self.err(("services", sname), "not assigned to any host under 'hosts:'")
+        return routers, host_of
+
+
+def _with_host(spec: ServiceSpec, host: str | None) -> ServiceSpec:
+    from dataclasses import replace
+
+    return replace(spec, host=host)

@@ -1,0 +1,254 @@
+"""The supervisor's run loop: router session, start in dependency order, health, restarts, stop.
+
+One thread (the caller's) owns every child; the Zenoh health watch only records which tokens
+are up and wakes the loop. Each service moves through the states::
+
+    pending -> starting -> ready            (token seen within health_timeout_s)
+    starting/ready -> backoff -> starting   (died, hung or never became healthy; restarts left)
+    ... -> done                             (exited 0 and not restarted)
+    ... -> given_up                         (limit reached, policy never, or exit status 2)
+
+A dependant starts once everything in its ``after`` list is ready (or done). Giving up on a
+service, a signal (``request_stop``) or the end of an ``exit_with`` service stops everything.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from raspectloc_common.bus import open_session
+from services.supervisor.deployment import Deployment, ServiceSpec
+from services.supervisor.process import ChildProcess, LineSink, describe_status
+
+log = logging.getLogger(__name__)
+
+HUNG_GRACE_S = 0.5
+"""A ready service whose token stays gone this long while its process runs is hung [s]."""
+TOKEN_GONE_WAIT_S = 3.0
+"""Before a restart, wait up to this long for the old token to vanish [s]."""
+TICK_S = 0.05
+"""Longest sleep of the loop between checks [s]."""
+EXIT_BAD_INPUT = 2
+
+
+@dataclass
+class _Slot:
+    spec: ServiceSpec
+    state: str = "pending"
+    child: ChildProcess | None = None
+    restarts: int = 0
+    deadline: float = 0.0
+    lost_since: float | None = None
+
+
+class Supervisor:
+    """Runs the services of ``deployment`` on ``host`` (None: the file has no hosts)."""
+
+    def __init__(
+        self, deployment: Deployment, host: str | None, run_dir: Path, sink: LineSink
+    ) -> None:
+        self.deployment, self.host, self.run_dir, self.sink = deployment, host, run_dir, sink
+        self.slots = {s.name: _Slot(s) for s in deployment.on_host(host)}
+        self._alive: dict[str, bool] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop_reason: str | None = None
+        self._status = 0
+        sink.width([*self.slots, "supervisor"])
+        self._placeholders = {
+            "{run_dir}": str(run_dir),
+            "{deployment_file}": str(deployment.path.resolve()),
+        }
+        self._env = {
+            **os.environ,
+            "RASPECTLOC_DEPLOYMENT": str(deployment.path.resolve()),
+            "RASPECTLOC_RUN_DIR": str(run_dir),
+        }
+
+    # ------------------------------------------------------------------ public
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop to stop everything (safe from a signal handler or another thread)."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+        self._wake.set()
+
+    def run(self) -> int:
+        """Open the router, run until stopped, stop all children. 0 = clean stop, 1 = gave up."""
+        (self.run_dir / "config").mkdir(parents=True, exist_ok=True)
+        with open_session(self.deployment.routers[self.host]) as bus:
+            watch = bus.watch_health(self._on_health)
+            try:
+                self._loop()
+            finally:
+                self._stop_all()
+                watch.close()
+        self.say(f"stopped ({self._stop_reason}); exit {self._status}")
+        return self._status
+
+    def say(self, message: str) -> None:
+        self.sink.write("supervisor", message)
+
+    # ------------------------------------------------------------------ health
+
+    def _on_health(self, service: str, up: bool) -> None:
+        with self._lock:
+            self._alive[service] = up
+        self._wake.set()
+
+    def alive(self, service: str) -> bool:
+        with self._lock:
+            return self._alive.get(service, False)
+
+    # ------------------------------------------------------------------ loop
+
+    def _loop(self) -> None:
+        while self._stop_reason is None:
+            self._wake.clear()
+            for slot in self.slots.values():
+                if self._stop_reason is not None:
+                    break
+                self._step(slot, time.monotonic())
+            self._wake.wait(TICK_S)
+
+    def _step(self, slot: _Slot, now: float) -> None:
+        name = slot.spec.name
+        if slot.state == "pending" and all(self._dep_ready(d) for d in slot.spec.after):
+            self._start(slot, now)
+        elif slot.state == "backoff" and now >= slot.deadline:
+            if not self.alive(name) or now >= slot.deadline + TOKEN_GONE_WAIT_S:
+                self._start(slot, now)
+        elif slot.state in ("starting", "ready"):
+            status = slot.child.poll()
+            if status is not None:
+                self._ended(slot, status, now)
+            elif slot.state == "starting":
+                if self.alive(name):
+                    slot.state, slot.lost_since = "ready", None
+                    self.say(f"{name} ready ({now - slot.child.started_at:.1f} s)")
+                elif now >= slot.deadline:
+                    self._kill_and_fail(slot, f"no health token after "
+                                        f"{slot.spec.health_timeout_s:g} s", now)  # fmt: skip
+            elif self.alive(name):
+                slot.lost_since = None
+            elif slot.lost_since is None:
+                slot.lost_since = now
+            elif now - slot.lost_since >= HUNG_GRACE_S:
+                self._kill_and_fail(slot, "health token lost while the process runs (hung)", now)
+
+    def _dep_ready(self, dep: str) -> bool:
+        slot = self.slots.get(dep)
+        if slot is None:  # on another host, or skipped: its token decides
+            return dep in self.deployment.skipped or self.alive(dep)
+        return slot.state in ("ready", "done")
+
+    def _start(self, slot: _Slot, now: float) -> None:
+        spec = slot.spec
+        cfg = self.run_dir / "config" / f"{spec.name}.yaml"
+        section = substitute(spec.config, self._placeholders)
+        text = yaml.safe_dump(
+            {"bus": self.deployment.client_bus(self.host), spec.kind: section}, sort_keys=False
+        )
+        cfg.write_text(text, encoding="utf-8")
+        child = ChildProcess(
+            spec.name, command_for(spec, cfg), self.sink, self.deployment.workdir,
+            log_file=self.run_dir / f"{spec.name}.log", env=self._env,
+        )  # fmt: skip
+        try:
+            child.run()
+        except OSError as err:
+            slot.state = "given_up"
+            self._give_up(slot, f"cannot start {child.argv[0]!r}: {err}")
+            return
+        slot.child, slot.state = child, "starting"
+        slot.deadline, slot.lost_since = now + spec.health_timeout_s, None
+        what = "restarted" if slot.restarts else "started"
+        self.say(f"{spec.name} {what} (pid {child.pid})")
+
+    def _kill_and_fail(self, slot: _Slot, why: str, now: float) -> None:
+        self.say(f"{slot.spec.name}: {why}: stopping it")
+        status = slot.child.stop(slot.spec.stop_timeout_s)
+        self._failed(slot, f"{why}; {describe_status(status)}", status, now)
+
+    def _ended(self, slot: _Slot, status: int, now: float) -> None:
+        spec = slot.spec
+        slot.child.stop(0.1)  # reap the group and the output threads
+        if status == 0:
+            if spec.exit_with:
+                slot.state = "done"
+                self.say(f"{spec.name} ended (exit 0), stopping the deployment (exit_with)")
+                self.request_stop(f"{spec.name} ended")
+                return
+            if spec.restart.policy != "always":
+                slot.state = "done"
+                self.say(f"{spec.name} finished (exit 0)")
+                return
+        self._failed(slot, f"ended: {describe_status(status)}", status, now)
+
+    def _failed(self, slot: _Slot, why: str, status: int | None, now: float) -> None:
+        spec = slot.spec
+        if status == EXIT_BAD_INPUT:
+            return self._give_up(slot, f"{why} (bad input: restarting cannot help)")
+        if spec.restart.policy == "never":
+            return self._give_up(slot, f"{why} (restart policy never)")
+        if slot.restarts >= spec.restart.limit:
+            return self._give_up(slot, f"{why}; gave up after {slot.restarts} restart(s) "
+                                 f"(limit {spec.restart.limit})")  # fmt: skip
+        slot.restarts += 1
+        delay = min(spec.restart.backoff_s * 2 ** (slot.restarts - 1), spec.restart.backoff_max_s)
+        slot.state, slot.deadline = "backoff", now + delay
+        self.say(
+            f"{spec.name} {why}; restart {slot.restarts}/{spec.restart.limit} in {delay:.2g} s"
+        )
+
+    def _give_up(self, slot: _Slot, why: str) -> None:
+        slot.state = "given_up"
+        self.say(f"{slot.spec.name} {why}: stopping the deployment")
+        self._status = 1
+        self.request_stop(f"gave up on {slot.spec.name}")
+
+    def _stop_all(self) -> None:
+        """SIGINT every running child (dependants first), then escalate per child."""
+        running = [
+            s for s in reversed(list(self.slots.values())) if s.child and s.child.poll() is None
+        ]
+        for slot in running:
+            slot.child.send(signal.SIGINT)  # to the whole group
+        for slot in running:
+            status = slot.child.stop(slot.spec.stop_timeout_s, first=None)
+            self.say(f"{slot.spec.name} stopped ({describe_status(status)})")
+        for slot in self.slots.values():  # exited ones: reap leftovers of their groups
+            if slot.child is not None:
+                slot.child.stop(0.1)
+
+
+def command_for(spec: ServiceSpec, config_file: Path) -> list[str]:
+    """The argv that starts ``spec``: its ``command`` override or ``python -m services.cli``."""
+    if spec.command is not None:
+        base = [sys.executable if part == "{python}" else part for part in spec.command]
+    else:
+        base = [sys.executable, "-m", "services.cli", spec.kind]
+    return [*base, "--config", str(config_file), "--name", spec.name]
+
+
+def substitute(value: Any, table: dict[str, str]) -> Any:
+    """``value`` with each key of ``table`` replaced in every string inside it (recursively)."""
+    if isinstance(value, str):
+        for key, text in table.items():
+            value = value.replace(key, text)
+        return value
+    if isinstance(value, dict):
+        return {k: substitute(v, table) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [substitute(v, table) for v in value]
+    return value
