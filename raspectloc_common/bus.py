@@ -189,6 +189,28 @@ class _Handle:
             log.debug("undeclare %s: %s", self.key, err)
 
 
+@dataclass(frozen=True)
+class RawSample:
+    """A payload as it arrived, undecoded: for recording, which must keep the exact bytes."""
+
+    key: str
+    """The full key expression it was published on."""
+    payload: bytes
+    encoding: str
+
+
+class RawPublisher(_Handle):
+    """Publishes bytes as they are (replay of recorded payloads); see ``Bus.raw_publisher``."""
+
+    def put(self, data: bytes) -> None:
+        self._entity.put(data)
+
+    @property
+    def matched(self) -> bool:
+        """Whether any subscriber currently matches the key."""
+        return bool(self._entity.matching_status.matching)
+
+
 class Subscription(_Handle, Generic[T]):
     """Counters of a typed subscription: received, rejected, callback_errors."""
 
@@ -443,6 +465,38 @@ class Bus:
                 ring._push(msg)
 
         return self._declare_subscriber(ring, on_sample)
+
+    def subscribe_raw(self, key: str, callback: Callable[[RawSample], None]) -> _Handle:
+        """Call ``callback(RawSample)`` (on a Zenoh thread) for every put on ``key``, undecoded.
+
+        For the recorder, which stores bytes exactly as received. Exceptions from the callback
+        are logged (rate-limited), never raised into Zenoh.
+        """
+        self._usable()
+        errors = _RateLimitedLog(f"raw subscriber {self.key(key)}")
+
+        def on_sample(sample: Any) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            raw = RawSample(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+            _call_safely(callback, errors, raw)
+
+        handle = _Handle(
+            self, self._session.declare_subscriber(self.key(key), on_sample), self.key(key)
+        )
+        self._track(handle)
+        return handle
+
+    def raw_publisher(self, key: str, encoding: str, *, block: bool = True) -> RawPublisher:
+        """A publisher of bytes that are already encoded (replay); ``block`` under congestion."""
+        self._usable()
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        entity = self._session.declare_publisher(
+            self.key(key), encoding=zenoh.Encoding(encoding), congestion_control=congestion
+        )
+        handle = RawPublisher(self, entity, self.key(key))
+        self._track(handle)
+        return handle
 
     def _declare_subscriber(self, sub: Subscription[T], on_sample: Callable[[Any], None]) -> Any:
         self._usable()

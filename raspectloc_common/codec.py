@@ -217,6 +217,8 @@ _BODIES: dict[type, dict[str, Kind]] = {
     },
     m.ProbeConfigReply: {"probe_id": STR, "integration_time_s": FLOAT, "laser_power_mw": FLOAT},
     m.Ack: {"message": STR},
+    m.ReplayControlRequest: {"command": STR, "count": INT},
+    m.ReplayControlReply: {"state": STR, "published": INT, "total": INT, "position_ns": INT},
     m.ErrorReply: {"code": STR, "message": STR},
 }
 _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}

@@ -554,3 +554,45 @@ class ErrorReply(Message):
         self._check_header()
         _set(self, "code", _str("code", self.code, empty=False))
         _set(self, "message", _str("message", self.message, MAX_TEXT_LEN))
+
+
+# ---------------------------------------------------------------- replay control
+
+
+REPLAY_COMMANDS = ("status", "pause", "resume", "step")
+
+
+@_message(version=1, max_bytes=64 * KiB)
+class ReplayControlRequest(Message):
+    """Control a replay: ``command`` one of REPLAY_COMMANDS; ``count`` messages to publish for
+    "step" (>= 1; the replay stays paused afterwards), ignored otherwise."""
+
+    header: Header = field(default_factory=Header)
+    command: str
+    count: int = 1
+
+    def __post_init__(self) -> None:
+        self._check_header()
+        if self.command not in REPLAY_COMMANDS:
+            raise ValueError(f"command: expected one of {REPLAY_COMMANDS}, got {self.command!r}")
+        _set(self, "count", _int("count", self.count, 1))
+
+
+@_message(version=1, max_bytes=64 * KiB)
+class ReplayControlReply(Message):
+    """State of a replay after a request: ``state`` "playing", "paused" or "finished";
+    ``published`` messages so far (this pass), ``total`` in the selection, ``position_ns`` the
+    log time of the last published message [ns] (0 before the first)."""
+
+    header: Header = field(default_factory=Header)
+    state: str
+    published: int
+    total: int
+    position_ns: int = 0
+
+    def __post_init__(self) -> None:
+        self._check_header()
+        _set(self, "state", _str("state", self.state, empty=False))
+        _set(self, "published", _int("published", self.published))
+        _set(self, "total", _int("total", self.total))
+        _set(self, "position_ns", _int("position_ns", self.position_ns))

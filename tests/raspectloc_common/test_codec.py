@@ -122,6 +122,20 @@ STRATEGIES = {
         laser_power_mw=st.floats(0.0, 10.0),
     ),
     m.Ack: st.builds(m.Ack, header=headers, message=st.text(max_size=200)),
+    m.ReplayControlRequest: st.builds(
+        m.ReplayControlRequest,
+        header=headers,
+        command=st.sampled_from(m.REPLAY_COMMANDS),
+        count=st.integers(1, 2**31),
+    ),  # fmt: skip
+    m.ReplayControlReply: st.builds(
+        m.ReplayControlReply,
+        header=headers,
+        state=st.sampled_from(("playing", "paused", "finished")),
+        published=st.integers(0, 2**40),
+        total=st.integers(0, 2**40),
+        position_ns=st.integers(0, 2**62),
+    ),  # fmt: skip
     m.ErrorReply: st.builds(
         m.ErrorReply,
         header=headers,

@@ -29,7 +29,7 @@ def scan(**overrides):
 
 
 def test_registry_and_encoding_strings():
-    assert len(m.MESSAGE_TYPES) == 15
+    assert len(m.MESSAGE_TYPES) == 17
     for name, cls in m.MESSAGE_TYPES.items():
         assert cls.TYPE_NAME == name
         assert cls.VERSION == 1
