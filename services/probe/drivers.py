@@ -1,35 +1,29 @@
-"""Probe drivers behind one Protocol, chosen by name from ``DRIVERS``.
+"""Probe drivers, chosen by name from ``DRIVERS``.
 
-A driver hands the service ``ScanChunk``s: one whole scan (per rotation) or one reading (per
-reading) at a time, each already a ``ProbeScan`` message; the service only numbers and
-publishes them. ``configure`` changes the acquisition settings of later scans.
+- ``sim``: the simulated probe (``sim_driver``), paced by ``sim/clock``.
+- ``serial``: a real Raman instrument over a serial line (``serial_driver``; protocol in
+  ``PROTOCOL.md``).
 
-``sim``: the simulated probe of ``raspectloc_common.sim`` (DESIGN.md "Simulated probe
-physics"). It builds the same ``Scenario`` as the offline path from the same map, route,
-preset and seed, and releases scan i (or reading j of it) once the simulation clock (fed from
-``sim/clock`` through a ``SimClock``) reaches its last reading's (reading j's) stamp. With the
-default settings its readings are exactly ``Scenario.scan(i)``.
-
-The heavy simulation modules are imported inside the sim driver's constructor, so importing
-this module costs only numpy and the message types.
+Every driver satisfies ``driver_api.ProbeDriver``. The names below are re-exported so the
+service and tests need only this module.
 """
 
 from __future__ import annotations
 
-import logging
-import math
-import threading
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any, Protocol
 
-import numpy as np
-
-from raspectloc_common.messages import Header, ProbeScan
-from raspectloc_common.sim.route import RouteParams
-
-log = logging.getLogger(__name__)
+from services.probe.driver_api import (
+    DriverContext,
+    DriverSpec,
+    ProbeDriver,
+    ProbeSettings,
+    ScanChunk,
+    SimClock,
+    to_ns,
+)
+from services.probe.serial_driver import SerialProbeDriver, SerialProbeParams
+from services.probe.sim_driver import SimProbeDriver, SimProbeParams
 
 __all__ = [
     "DRIVERS",
@@ -38,306 +32,13 @@ __all__ = [
     "ProbeDriver",
     "ProbeSettings",
     "ScanChunk",
+    "SerialProbeDriver",
+    "SerialProbeParams",
     "SimClock",
     "SimProbeDriver",
     "SimProbeParams",
     "to_ns",
 ]
-
-
-def to_ns(seconds: Any) -> np.ndarray:
-    """Stamps [s] -> int64 [ns] by rounding to nearest (the bus's time unit)."""
-    return np.rint(np.asarray(seconds, dtype=np.float64) * 1e9).astype(np.int64)
-
-
-@dataclass(frozen=True)
-class ProbeSettings:
-    """Acquisition settings: integration_time_s [s] > 0, laser_power_mw [mW] >= 0 (0 = off)."""
-
-    integration_time_s: float
-    laser_power_mw: float
-
-
-@dataclass(frozen=True)
-class ScanChunk:
-    """Readings ``first_reading .. first_reading + n - 1`` of scan ``scan_index``.
-
-    readings_per_scan : R, readings in a whole scan. scan : the readings as a ProbeScan whose
-    header stamp is its last reading's stamp (seq is left 0 for the service to set).
-    """
-
-    scan_index: int
-    first_reading: int
-    readings_per_scan: int
-    scan: ProbeScan
-
-    @property
-    def completes_scan(self) -> bool:
-        return self.first_reading + self.scan.n_readings == self.readings_per_scan
-
-
-class ProbeDriver(Protocol):
-    """What the probe service needs from an instrument (simulated or real)."""
-
-    probe_id: str
-    """Instrument name, copied into every ProbeScan."""
-
-    def settings(self) -> ProbeSettings:
-        """Current acquisition settings."""
-        ...
-
-    def configure(
-        self, integration_time_s: float | None = None, laser_power_mw: float | None = None
-    ) -> ProbeSettings:
-        """Apply the given settings (None = unchanged) to later scans; return the settings.
-
-        Raises ValueError naming the field for a value the instrument cannot take. Thread
-        safe: called from a Zenoh thread while ``read`` runs.
-        """
-        ...
-
-    def read(self, timeout_s: float) -> ScanChunk | None:
-        """The next chunk of readings, or None if none is ready within ``timeout_s`` [s]."""
-        ...
-
-    @property
-    def finished(self) -> bool:
-        """True when no more readings will come (end of a simulated route)."""
-        ...
-
-    def close(self) -> None:
-        """Release the instrument; ``read`` returns None afterwards."""
-        ...
-
-
-class SimClock:
-    """The latest simulation time [ns] seen on ``sim/clock``; thread safe, never goes back."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._now_ns = -1
-        self._closed = False
-
-    @property
-    def now_ns(self) -> int:
-        """Latest time [ns]; -1 before the first tick."""
-        with self._cond:
-            return self._now_ns
-
-    def advance(self, t_ns: int) -> None:
-        """Move the clock to ``t_ns`` if it is later (older or repeated ticks are ignored)."""
-        with self._cond:
-            if t_ns > self._now_ns:
-                self._now_ns = int(t_ns)
-                self._cond.notify_all()
-
-    def wait_until(self, t_ns: int, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` [s] for the clock to reach ``t_ns``; True if it has."""
-        with self._cond:
-            return self._cond.wait_for(
-                lambda: self._closed or self._now_ns >= t_ns, timeout_s
-            ) and (self._now_ns >= t_ns)
-
-    def close(self) -> None:
-        """Wake every waiter (they return False unless the time was reached)."""
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-
-
-@dataclass(frozen=True)
-class SimProbeParams:
-    """The ``sim`` driver: the scenario (same values as the odometry sim's) and the limits."""
-
-    map: str = "maps/hotel"
-    """Material map folder (relative to the working directory)."""
-    route: RouteParams | None = None
-    """The truth route (required): ``tum: FILE`` or ``waypoints`` with ``speed_m_s``."""
-    preset: str = "paper"
-    """Simulation preset: a built-in name or a YAML file."""
-    seed: int = 0
-    """Seed of every random stream (the offline path's seed)."""
-    with_ranges: bool = False
-    """Readings carry simulated ranges."""
-    max_integration_time_s: float = 10.0
-    """Longest integration time srv/probe/config accepts [s]."""
-    max_laser_power_mw: float = 500.0
-    """Highest laser power srv/probe/config accepts [mW]."""
-    probe_id: str = ""
-    """Name in every scan; empty = 'sim:<preset name>'."""
-
-    def __post_init__(self) -> None:
-        if self.route is None:
-            raise ValueError("route: required (tum: FILE, or waypoints: [[x, y], ...])")
-        if isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-        for name in ("max_integration_time_s", "max_laser_power_mw"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-
-
-@dataclass(frozen=True)
-class DriverContext:
-    """What the service gives a driver: the sim clock and the publish granularity."""
-
-    clock: SimClock
-    per_reading: bool = False
-
-
-class SimProbeDriver:
-    """The simulated probe (see the module docstring). Build it from ``SimProbeParams``."""
-
-    def __init__(self, params: SimProbeParams, context: DriverContext) -> None:
-        # Imported here: the simulation pulls in the map and ray-casting code, which a real
-        # probe's install does not need (scipy is used by them only when present).
-        from raspectloc_common.material_map import MaterialMap
-        from raspectloc_common.sim.presets import load_preset
-        from raspectloc_common.sim.route import load_route
-        from raspectloc_common.sim.scenario import Scenario
-
-        self._scenario_cls = Scenario
-        assert params.route is not None  # checked by SimProbeParams
-        preset = load_preset(params.preset)
-        self._base = Scenario.build(
-            MaterialMap.load(params.map), load_route(params.route), preset, params.seed,
-            params.with_ranges,
-        )  # fmt: skip
-        self._scenario = self._base
-        self.params = params
-        self.probe_id = params.probe_id or f"sim:{preset.name}"
-        self._clock = context.clock
-        self._per_reading = context.per_reading
-        self._stamps_ns = to_ns(self._base.schedule.stamps)
-        self._settings = ProbeSettings(
-            preset.probe.integration_time_s, preset.probe.laser_power_w * 1e3
-        )
-        self._lock = threading.Lock()
-        self._next = (0, 0)  # (scan, reading) to release next
-        self._current: tuple[int, Any, ProbeSettings] | None = None
-        self._closed = False
-
-    @property
-    def scenario(self) -> Any:
-        """The Scenario built with the preset's own settings (what the offline path uses)."""
-        return self._base
-
-    @property
-    def scan_end_ns(self) -> np.ndarray:
-        """(S,) int64 [ns]: each scan's last reading stamp, when it is released."""
-        return self._stamps_ns.max(axis=1)
-
-    @property
-    def finished(self) -> bool:
-        return self._next[0] >= self._stamps_ns.shape[0]
-
-    def settings(self) -> ProbeSettings:
-        with self._lock:
-            return self._settings
-
-    def configure(
-        self, integration_time_s: float | None = None, laser_power_mw: float | None = None
-    ) -> ProbeSettings:
-        prm = self.params
-        if integration_time_s is not None and not (
-            math.isfinite(integration_time_s)
-            and 0 < integration_time_s <= prm.max_integration_time_s
-        ):
-            raise ValueError(
-                f"integration_time_s: {integration_time_s!r} s is outside "
-                f"(0, {prm.max_integration_time_s}] s"
-            )
-        if laser_power_mw is not None and not (
-            math.isfinite(laser_power_mw) and 0 <= laser_power_mw <= prm.max_laser_power_mw
-        ):
-            raise ValueError(
-                f"laser_power_mw: {laser_power_mw!r} mW is outside [0, {prm.max_laser_power_mw}] "
-                "mW (0 = laser off)"
-            )
-        with self._lock:
-            old = self._settings
-            new = ProbeSettings(
-                old.integration_time_s if integration_time_s is None else float(integration_time_s),
-                old.laser_power_mw if laser_power_mw is None else float(laser_power_mw),
-            )
-            if new != old:
-                self._settings = new
-                self._scenario = self._scenario_for(new)
-                log.info("settings: integration %.4g s, laser %.4g mW (from the next scan)",
-                         new.integration_time_s, new.laser_power_mw)  # fmt: skip
-            return new
-
-    def _scenario_for(self, settings: ProbeSettings) -> Any:
-        """The base scenario with the probe physics at ``settings`` (same streams)."""
-        base = self._base
-        probe = base.preset.probe
-        if settings.laser_power_mw > 0:
-            probe = replace(probe, laser_power_w=settings.laser_power_mw * 1e-3)
-        elif self._scenario is not None:  # laser off: keep the last power; spectra are dropped
-            probe = replace(probe, laser_power_w=self._scenario.preset.probe.laser_power_w)
-        probe = replace(probe, integration_time_s=settings.integration_time_s)
-        if probe == base.preset.probe:
-            return base
-        return self._scenario_cls(
-            replace(base.preset, probe=probe), base.seed, base.with_ranges, base.truth,
-            base.map, base.world_map, base.clutter, base.odometry, base.schedule,
-        )  # fmt: skip
-
-    def read(self, timeout_s: float) -> ScanChunk | None:
-        if self._closed or self.finished:
-            return None
-        i, j = self._next
-        r = self._stamps_ns.shape[1]
-        last = j if self._per_reading else r - 1
-        if not self._clock.wait_until(int(self._stamps_ns[i, last]), timeout_s):
-            return None
-        readings, settings = self._readings(i)
-        chunk = ScanChunk(i, j, r, self._message(i, readings, settings, j, last + 1))
-        self._next = (i, last + 1) if last + 1 < r else (i + 1, 0)
-        return chunk
-
-    def _readings(self, i: int) -> tuple[Any, ProbeSettings]:
-        """Scan i's readings (synthesised once, with the settings current at its first read)."""
-        if self._current is None or self._current[0] != i:
-            with self._lock:
-                scenario, settings = self._scenario, self._settings
-            self._current = (i, scenario.scan(i), settings)
-        return self._current[1], self._current[2]
-
-    def _message(
-        self, i: int, readings: Any, settings: ProbeSettings, lo: int, hi: int
-    ) -> ProbeScan:
-        has = readings.has_spectrum[lo:hi]
-        if settings.laser_power_mw <= 0:
-            has = np.zeros_like(has)
-        spectra = np.where(has[:, None], readings.spectra[lo:hi], 0.0)  # message: zeros, not NaN
-        stamps = self._stamps_ns[i, lo:hi]
-        return ProbeScan(
-            header=Header(seq=0, stamp_ns=int(stamps[-1]), frame="robot"),
-            stamps_ns=stamps,
-            bearings=readings.bearings[lo:hi],
-            ranges=readings.ranges[lo:hi],
-            spectra=spectra,
-            has_spectrum=has,
-            axis=readings.axis,
-            integration_time_s=settings.integration_time_s,
-            laser_power_mw=settings.laser_power_mw,
-            probe_id=self.probe_id,
-        )
-
-    def close(self) -> None:
-        self._closed = True
-
-
-@dataclass(frozen=True)
-class DriverSpec:
-    """One entry of ``DRIVERS``: its parameter class, a factory and a one-line summary."""
-
-    params: type
-    build: Callable[[Any, DriverContext], ProbeDriver]
-    summary: str
-    uses_sim_clock: bool = False
-    """The service subscribes ``sim/clock`` and feeds the context's SimClock."""
 
 
 DRIVERS: Mapping[str, DriverSpec] = MappingProxyType(
@@ -347,6 +48,11 @@ DRIVERS: Mapping[str, DriverSpec] = MappingProxyType(
             SimProbeDriver,
             "simulated Raman probe on a material map, paced by sim/clock",
             uses_sim_clock=True,
+        ),
+        "serial": DriverSpec(
+            SerialProbeParams,
+            SerialProbeDriver,
+            "serial Raman instrument (services/probe/PROTOCOL.md) over pyserial",
         ),
     }
 )

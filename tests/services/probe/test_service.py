@@ -158,7 +158,9 @@ def test_section_is_strict_and_names_the_field() -> None:
         parse_section({"rate": 1, "sim": sim}, "probe")
     with pytest.raises(ConfigError, match=r"publish: 'sometimes' is not one of"):
         parse_section({"publish": "sometimes", "sim": sim}, "probe")
-    with pytest.raises(ConfigError, match=r"driver: 'serial' is not one of sim"):
+    with pytest.raises(ConfigError, match=r"driver: 'vendor' is not one of sim, serial"):
+        parse_section({"driver": "vendor"}, "probe")
+    with pytest.raises(ConfigError, match=r"probe.serial: port: required"):
         parse_section({"driver": "serial"}, "probe")
     with pytest.raises(ConfigError, match=r"route: required"):
         parse_section({"sim": {"map": str(HOTEL)}}, "probe")

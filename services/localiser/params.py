@@ -1,0 +1,175 @@
+"""Configuration of the localiser service: the ``localiser:`` section of its YAML file."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from raspectloc_common.bus import BusConfig
+from raspectloc_common.config import from_mapping, load_yaml
+from raspectloc_common.errors import ConfigError
+from raspectloc_common.mcl.params import FilterParams
+from raspectloc_common.spectra import PreprocessingParams
+
+# Large enough that a lock-step run (the sim waits for us) never drops a scan.
+LOCKSTEP_CAPACITY = 100_000
+
+
+@dataclass(frozen=True)
+class InitialPoseParams:
+    """How the filter starts (and restarts when the saved pose is unusable)."""
+
+    mode: Literal["gaussian", "global", "saved", "truth_offset"] = "global"
+    """gaussian: around ``pose``; global: uniform over free space; saved: the state file's
+    pose (else ``fallback``); truth_offset: the first Truth message plus N(0, sigma)."""
+    pose: tuple[float, float, float] | None = None
+    """Mean of the gaussian start [m, m, rad] (mode gaussian only)."""
+    sigma: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    """Spread [m, m, rad] of gaussian and truth_offset; for saved, the least spread used
+    (the saved covariance is widened to at least this)."""
+    seed: int | None = None
+    """truth_offset: seed of the offset draw (default: the localiser's seed)."""
+    fallback: InitialPoseParams | None = None
+    """saved: what to do when the state file is missing or corrupt (default: global)."""
+
+    def __post_init__(self) -> None:
+        if any(not (math.isfinite(s) and s >= 0) for s in self.sigma):
+            raise ValueError(f"sigma: expected 3 finite values >= 0, got {self.sigma}")
+        if self.mode == "gaussian" and self.pose is None:
+            raise ValueError("pose: mode gaussian needs pose: [x, y, yaw]")
+        if self.pose is not None and self.mode != "gaussian":
+            raise ValueError(f"pose: only used by mode gaussian, not {self.mode!r}")
+        if self.pose is not None and not all(math.isfinite(v) for v in self.pose):
+            raise ValueError(f"pose: expected 3 finite numbers, got {self.pose}")
+        if self.fallback is not None and self.mode != "saved":
+            raise ValueError(f"fallback: only used by mode saved, not {self.mode!r}")
+        if self.fallback is not None and self.fallback.mode == "saved":
+            raise ValueError("fallback: mode saved cannot fall back to saved")
+        if self.seed is not None and (self.mode != "truth_offset" or self.seed < 0):
+            raise ValueError(f"seed: only for mode truth_offset, and >= 0; got {self.seed}")
+
+
+@dataclass(frozen=True)
+class LocaliserParams:
+    """The localiser service's settings (``filter`` overrides are kept apart, see load)."""
+
+    map: str = ""
+    """Material map folder (a relative path is taken from the working directory)."""
+    preset: str = "paper"
+    """Simulation preset (name or file) whose ``filter`` section gives the filter defaults."""
+    preprocessing: PreprocessingParams = field(default_factory=PreprocessingParams)
+    """Spectral preprocessing pipeline."""
+    seed: int = 0
+    """Seed: the filter draws from SeedSequence(seed, spawn_key=(4,)) as the offline runner."""
+    initial: InitialPoseParams = field(default_factory=InitialPoseParams)
+    """Initial pose policy."""
+    state_file: str | None = None
+    """Where the last pose is saved (JSON; None: not saved)."""
+    state_period_s: float = 2.0
+    """Save the pose at most this often [s] (and on exit)."""
+    particles_rate_hz: float = 2.0
+    """Highest rate of ParticleCloud messages [Hz] (0: never)."""
+    diagnostics_period_s: float = 1.0
+    """Diagnostics are published after every scan and at least this often [s]."""
+    scan_capacity: int = 2
+    """Scans buffered before the oldest is dropped (lock-step: raised to LOCKSTEP_CAPACITY)."""
+    lockstep: bool = False
+    """Process every scan (no drops), feed odometry in the offline runner's exact chunks (a
+    scan waits for the odometry sample after its last reading) and publish reliably, for
+    offline == distributed runs. Off: a sample at the scan's last reading is enough."""
+    odometry_timeout_s: float = 1.0
+    """How long a scan waits for odometry past its last reading before it is dropped [s]."""
+    converged_std_m: float = 0.3
+    """The estimate counts as converged when its position std is below this [m]."""
+    latency_window: int = 1000
+    """Latency percentiles are over the last this many updates."""
+
+    def __post_init__(self) -> None:
+        if not self.map:
+            raise ValueError("map: the material map folder is required")
+        if self.seed < 0:
+            raise ValueError(f"seed: must be >= 0, got {self.seed}")
+        positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
+                    "converged_std_m")  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {value}")
+        if not (math.isfinite(self.particles_rate_hz) and self.particles_rate_hz >= 0):
+            raise ValueError(f"particles_rate_hz: must be >= 0, got {self.particles_rate_hz}")
+        if self.scan_capacity < 1 or self.latency_window < 1:
+            raise ValueError(
+                f"scan_capacity ({self.scan_capacity}) and latency_window "
+                f"({self.latency_window}): must be >= 1"
+            )
+
+    @property
+    def ring_capacity(self) -> int:
+        return max(self.scan_capacity, LOCKSTEP_CAPACITY) if self.lockstep else self.scan_capacity
+
+
+@dataclass(frozen=True)
+class LocaliserConfig:
+    """A parsed config file: bus, service settings, filter parameters (preset + overrides)."""
+
+    bus: BusConfig
+    params: LocaliserParams
+    filter: FilterParams
+    source: Path
+
+
+def load_config(
+    path: str | Path,
+    root: str | None = None,
+    connect: str | None = None,
+    section: str = "localiser",
+) -> LocaliserConfig:
+    """Read ``path`` (sections ``bus`` and ``localiser``); --root/--connect override the bus.
+
+    Every unknown key is a ConfigError naming the file and the key.
+    """
+    from raspectloc_common.sim.presets import load_preset
+
+    path = Path(path)
+    data = load_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping with sections 'bus' and '{section}'")
+    unknown = sorted(set(data) - {"bus", section})
+    if unknown:
+        raise ConfigError(f"{path}: unknown section {unknown[0]!r} (known: bus, {section})")
+    bus = from_mapping(BusConfig, data.get("bus"), f"{path}: bus")
+    bus = _override_bus(bus, root, connect, path)
+    if not isinstance(data.get(section) or {}, dict):
+        raise ConfigError(f"{path}: {section}: expected a mapping")
+    body = dict(data.get(section) or {})
+    overrides = body.pop("filter", None) or {}
+    params = from_mapping(LocaliserParams, body, f"{path}: {section}")
+    where = f"{path}: {section}.filter"
+    filter_params = _filter_params(load_preset(params.preset), overrides, where)
+    return LocaliserConfig(bus, params, filter_params, path)
+
+
+def _filter_params(preset: Any, overrides: Any, where: str) -> FilterParams:
+    """Preset defaults, then the strictly checked ``filter:`` overrides."""
+    from raspectloc_common.experiment import filter_params_for
+
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where}: expected a mapping of FilterParams fields")
+    parsed = from_mapping(FilterParams, overrides, where)
+    return filter_params_for(preset, **{k: getattr(parsed, k) for k in overrides})
+
+
+def _override_bus(bus: BusConfig, root: str | None, connect: str | None, path: Path) -> BusConfig:
+    changes: dict[str, Any] = {}
+    if root is not None:
+        changes["root"] = root
+    if connect is not None:
+        changes["connect"] = (connect,)
+    if not changes:
+        return bus
+    try:
+        return replace(bus, **changes)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: bus (command line): {err}") from err

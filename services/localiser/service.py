@@ -1,0 +1,410 @@
+"""The localiser service: the filter engine behind Zenoh.
+
+Threads. Zenoh callbacks (scans, odometry, truth, queries) only hand data over: scans to a
+drop-oldest ring, odometry and truth to queues, commands to a command queue. The main loop
+(``LocaliserService.run``) is the only user of the engine: it drains odometry, takes the next
+scan, waits until odometry brackets the scan's last reading (or drops the scan after
+``odometry_timeout_s``), updates the filter and publishes pose, particles and diagnostics.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from raspectloc_common import keys
+from raspectloc_common.bus import Bus, open_session
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
+from raspectloc_common.messages import (
+    ERR_BAD_REQUEST,
+    ERR_UNAVAILABLE,
+    Ack,
+    Diagnostics,
+    ErrorReply,
+    GlobalLocaliseRequest,
+    Header,
+    Message,
+    Odometry,
+    ParticleCloud,
+    Pose2D,
+    PoseEstimate,
+    ProbeScan,
+    SetPoseRequest,
+    StatusReply,
+    StatusRequest,
+    Truth,
+)
+from raspectloc_common.spectra import Preprocessor
+from services.localiser.feeder import (
+    LatencyWindow,
+    OdometryFeeder,
+    ScanRing,
+    engine_scan,
+    ns_to_s,
+)
+from services.localiser.params import InitialPoseParams, LocaliserConfig
+from services.localiser.state import SavedPose, StateError, load_state, save_state
+
+log = logging.getLogger(__name__)
+
+_INIT_STREAM, _FILTER_STREAM = 3, 4  # as raspectloc_common.experiment
+_POLL_S = 0.02
+_COMMAND_WAIT_S = 5.0
+# A stamp within this of the wall clock is taken for a wall-clock stamp (a real probe), so
+# the probe-stamp-to-pose latency is meaningful; sim stamps start near 0.
+_WALL_CLOCK_SLACK_S = 3600.0
+
+
+class _Command:
+    """A request from a queryable, applied by the main loop; the handler waits for ``done``."""
+
+    def __init__(self, apply: Callable[[], str]) -> None:
+        self.apply = apply
+        self.done = threading.Event()
+        self.reply: Message = ErrorReply(code=ERR_UNAVAILABLE, message="not applied")
+
+
+class LocaliserService:
+    """Build the engine from ``config``; ``run(stop)`` serves until ``stop`` is set."""
+
+    def __init__(self, config: LocaliserConfig, name: str = "localiser") -> None:
+        self.config = config
+        self.name = name
+        p = config.params
+        self.params = p
+        self.map = MaterialMap.load(p.map)
+        preprocessor = Preprocessor(p.preprocessing, self.map.axis)
+        seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
+        self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed)
+        self._scans = ScanRing(p.ring_capacity)
+        self._odometry: queue.SimpleQueue[Odometry] = queue.SimpleQueue()
+        self._truth: queue.SimpleQueue[Truth] = queue.SimpleQueue()
+        self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
+        self.feeder = OdometryFeeder()
+        self.counts: dict[str, int] = dict.fromkeys(
+            ("scans_processed", "scans_dropped_odometry", "scans_rejected_stale", "pose_seq",
+             "diag_seq", "particles_seq", "reinitialisations"), 0)  # fmt: skip
+        self.latency = LatencyWindow(p.latency_window)
+        self.stamp_latency = LatencyWindow(p.latency_window)
+        self._subs: dict[str, Any] = {}
+        self._status_lock = threading.Lock()
+        self._status: dict[str, Any] = {"state": "starting", "pose": None, "cov": None}
+        self._last: UpdateResult | None = None
+        self._last_stamp_ns = -1
+        self._initialised = False
+        self._next_diag = self._next_particles = self._next_save = 0.0
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def run(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
+        """Open the bus, declare everything, announce health, serve until ``stop`` is set."""
+        with open_session(self.config.bus) as bus:
+            self._declare(bus)
+            self._initialise_from_config()
+            bus.liveliness_token(self.name)
+            log.info("%s ready on %s (%d particles, lockstep=%s)", self.name, bus.root,
+                     self.engine.poses.shape[0], self.params.lockstep)  # fmt: skip
+            if ready is not None:
+                ready()
+            try:
+                while not stop.is_set():
+                    self._step(bus, stop)
+            finally:
+                self._save_state(force=True)
+                self._publish_diagnostics(bus)
+                log.info("%s stopping: %s", self.name, self._diagnostic_counters())
+
+    def _declare(self, bus: Bus) -> None:
+        self._subs["scan"] = bus.subscribe(keys.PROBE_SCAN, ProbeScan, self._scans.push)
+        self._subs["odom"] = bus.subscribe(keys.ODOM, Odometry, self._odometry.put)
+        if self._needs_truth(self.params.initial):
+            self._subs["truth"] = bus.subscribe(keys.SIM_TRUTH, Truth, self._truth.put)
+        bus.queryable(keys.SRV_LOC_SET_POSE, SetPoseRequest, self._on_set_pose)
+        bus.queryable(keys.SRV_LOC_GLOBAL, GlobalLocaliseRequest, self._on_global)
+        bus.queryable(keys.SRV_LOC_STATUS, StatusRequest, self._on_status)
+
+    @staticmethod
+    def _needs_truth(init: InitialPoseParams) -> bool:
+        return init.mode == "truth_offset" or (
+            init.fallback is not None and init.fallback.mode == "truth_offset"
+        )
+
+    # -- initial pose ---------------------------------------------------------------------
+    def _initialise_from_config(self) -> None:
+        init = self.params.initial
+        if init.mode == "saved":
+            path = self.params.state_file
+            try:
+                if path is None:
+                    raise StateError("no state_file configured")
+                saved = load_state(path)
+            except StateError as err:
+                fallback = init.fallback or InitialPoseParams(mode="global")
+                log.warning("initial pose: cannot use the saved pose (%s); falling back to %s",
+                            err, fallback.mode)  # fmt: skip
+                init = fallback
+            else:
+                sigma = saved.sigma(np.asarray(init.sigma))
+                self.engine.initialise_gaussian(saved.pose, sigma)
+                log.info("initial pose: saved %s (sigma %s) from %s",
+                         np.round(saved.pose, 3), np.round(sigma, 3), path)  # fmt: skip
+                self._set_initialised()
+                return
+        if init.mode == "gaussian":
+            self.engine.initialise_gaussian(np.asarray(init.pose), np.asarray(init.sigma))
+            self._set_initialised()
+        elif init.mode == "global":
+            self.engine.initialise_global()
+            self._set_initialised()
+        else:  # truth_offset: waits for the first Truth message in the main loop
+            self._pending_truth_init = init
+            self._set_state("waiting_for_truth")
+
+    def _try_truth_init(self) -> None:
+        try:
+            truth = self._truth.get_nowait()
+        except queue.Empty:
+            return
+        init = self._pending_truth_init
+        seed = self.params.seed if init.seed is None else init.seed
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_INIT_STREAM,)))
+        first = np.array([truth.pose.x, truth.pose.y, truth.pose.yaw])
+        start = first + rng.standard_normal(3) * np.asarray(init.sigma)
+        self.engine.initialise_gaussian(start, np.asarray(init.sigma))
+        log.info("initial pose: truth %s + offset -> %s", np.round(first, 3), np.round(start, 3))
+        self._set_initialised()
+
+    def _set_initialised(self) -> None:
+        self._initialised = True
+        self._set_state("running")
+
+    def _set_state(self, state: str) -> None:
+        with self._status_lock:
+            self._status["state"] = state
+
+    # -- main loop ------------------------------------------------------------------------
+    def _step(self, bus: Bus, stop: threading.Event) -> None:
+        self._drain_commands()
+        self._drain_odometry()
+        if not self._initialised:
+            self._try_truth_init()
+            item = None
+            stop.wait(_POLL_S)
+        else:
+            item = self._scans.get(timeout=_POLL_S)
+        if item is not None:
+            self._handle_scan(bus, stop, *item)
+        self._periodic(bus)
+
+    def _drain_odometry(self, timeout: float | None = None) -> None:
+        try:
+            msg = self._odometry.get(timeout=timeout) if timeout else self._odometry.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            p = msg.pose
+            if not self.feeder.push(ns_to_s(msg.header.stamp_ns), (p.x, p.y, p.yaw)):
+                log.debug("odometry at %d ns rejected (not newer)", msg.header.stamp_ns)
+            try:
+                msg = self._odometry.get_nowait()
+            except queue.Empty:
+                return
+
+    def _drain_commands(self) -> None:
+        while True:
+            try:
+                command = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                command.reply = Ack(message=command.apply())
+            except Exception as err:  # reply, do not kill the loop
+                log.exception("command failed")
+                command.reply = ErrorReply(code="internal", message=str(err)[:4000])
+            command.done.set()
+
+    def _handle_scan(self, bus: Bus, stop: threading.Event, msg: ProbeScan, received: float):
+        stamp_ns = int(msg.stamps_ns.max()) if msg.n_readings else msg.header.stamp_ns
+        if msg.n_readings == 0 or stamp_ns <= self._last_stamp_ns:
+            self.counts["scans_rejected_stale"] += 1
+            return
+        t_end = ns_to_s(stamp_ns)
+        deadline = time.monotonic() + self.params.odometry_timeout_s
+        exact = self.params.lockstep
+        while not self.feeder.ready_for(t_end, exact) and not stop.is_set():
+            if time.monotonic() >= deadline:
+                break
+            self._drain_commands()
+            self._drain_odometry(timeout=_POLL_S)
+        self.feeder.feed(self.engine, t_end)
+        scan = engine_scan(msg, self.map.axis)
+        if not self.engine.odometry.covers(scan.stamps):
+            self.counts["scans_dropped_odometry"] += 1
+            log.debug("scan at %d ns dropped: no odometry for it in time", stamp_ns)
+            self._publish_diagnostics(bus)
+            return
+        self._last_stamp_ns = stamp_ns
+        result = self.engine.process_scan(scan)
+        self.counts["scans_processed"] += 1
+        if result is not None:
+            self._publish_update(bus, result, stamp_ns, received)
+        self._publish_diagnostics(bus)
+
+    def _publish_update(self, bus: Bus, result: UpdateResult, stamp_ns: int, received: float):
+        est = result.estimate
+        cov = 0.5 * (est.covariance + est.covariance.T)
+        converged = est.position_std < self.params.converged_std_m
+        self.counts["pose_seq"] += 1
+        msg = PoseEstimate(
+            header=Header(seq=self.counts["pose_seq"], stamp_ns=stamp_ns, frame="map"),
+            pose=Pose2D(*(float(v) for v in est.pose)), covariance=cov,
+            particle_count=int(result.particles), converged=bool(converged),
+            update_stamp_ns=time.time_ns(),
+        )  # fmt: skip
+        bus.publish(keys.LOC_POSE, msg, block=self.params.lockstep)
+        self.latency.add(time.perf_counter() - received)
+        wall_gap = msg.update_stamp_ns * 1e-9 - stamp_ns * 1e-9
+        if 0.0 <= wall_gap < _WALL_CLOCK_SLACK_S:
+            self.stamp_latency.add(wall_gap)
+        self._last = result
+        with self._status_lock:
+            self._status.update(pose=msg.pose, cov=cov, converged=converged)
+        self._maybe_publish_particles(bus, stamp_ns)
+        self._save_state(force=False)
+
+    def _maybe_publish_particles(self, bus: Bus, stamp_ns: int) -> None:
+        rate = self.params.particles_rate_hz
+        now = time.monotonic()
+        if rate <= 0 or now < self._next_particles:
+            return
+        self._next_particles = now + 1.0 / rate
+        log_w = self.engine.log_weights
+        weights = np.exp(log_w - log_w.max())
+        self.counts["particles_seq"] += 1
+        cloud = ParticleCloud(
+            header=Header(seq=self.counts["particles_seq"], stamp_ns=stamp_ns, frame="map"),
+            poses=self.engine.poses.astype(np.float32),
+            weights=(weights / weights.sum()).astype(np.float32),
+        )
+        bus.publish(keys.LOC_PARTICLES, cloud)
+
+    def _periodic(self, bus: Bus) -> None:
+        if time.monotonic() >= self._next_diag:
+            self._publish_diagnostics(bus)
+
+    def _publish_diagnostics(self, bus: Bus) -> None:
+        self._next_diag = time.monotonic() + self.params.diagnostics_period_s
+        counters = self._diagnostic_counters()
+        with self._status_lock:
+            self._status["counters"] = counters
+        self.counts["diag_seq"] += 1
+        msg = Diagnostics(
+            header=Header(seq=self.counts["diag_seq"], stamp_ns=time.time_ns()),
+            service=self.name,
+            counters=counters,
+        )
+        try:
+            bus.publish(keys.LOC_DIAGNOSTICS, msg, block=self.params.lockstep)
+        except Exception as err:  # at shutdown the session may be going away
+            log.debug("diagnostics not published: %s", err)
+
+    def _diagnostic_counters(self) -> dict[str, int | float]:
+        subs = {k: s.counters() for k, s in self._subs.items()}
+        c = self.counts
+        dropped = self._scans.dropped + c["scans_dropped_odometry"] + c["scans_rejected_stale"]
+        engine = self.engine.counters
+        out: dict[str, int | float] = {
+            "scans_received": subs.get("scan", {}).get("received", 0),
+            "scans_dropped": dropped,
+            "scans_dropped_ring": self._scans.dropped,
+            "scans_dropped_odometry": c["scans_dropped_odometry"],
+            "scans_rejected_stale": c["scans_rejected_stale"],
+            "scans_processed": c["scans_processed"],
+            "scans_gated": int(engine["scans_gated"]),
+            "scans_outside_odometry": int(engine["scans_outside_odometry"]),
+            "updates": int(engine["updates"]),
+            "resamples": int(engine["resamples"]),
+            "recoveries": int(engine["recoveries"]),
+            "reinitialisations": c["reinitialisations"],
+            "payloads_rejected": sum(s["rejected"] for s in subs.values()),
+            "odometry_received": self.feeder.received,
+            "odometry_rejected": self.feeder.rejected,
+            "particles": int(self.engine.poses.shape[0]),
+            **self.latency.summary("latency_receipt_to_pose"),
+            **self.stamp_latency.summary("latency_stamp_to_pose"),
+        }
+        if self._last is not None:
+            out["position_std_m"] = float(self._last.estimate.position_std)
+            out["ess"] = float(self._last.ess)
+            out["converged"] = int(self._last.estimate.position_std < self.params.converged_std_m)
+        return out
+
+    def _save_state(self, force: bool) -> None:
+        path = self.params.state_file
+        if path is None or self._last is None:
+            return
+        now = time.monotonic()
+        if not force and now < self._next_save:
+            return
+        self._next_save = now + self.params.state_period_s
+        est = self._last.estimate
+        try:
+            save_state(path, SavedPose(est.pose, est.covariance, self._last_stamp_ns))
+        except OSError as err:
+            log.warning("cannot save the pose to %s: %s", path, err)
+
+    # -- queryables (Zenoh threads: hand work to the main loop) ---------------------------
+    def _submit(self, apply: Callable[[], str]) -> Message:
+        command = _Command(apply)
+        self._commands.put(command)
+        if not command.done.wait(_COMMAND_WAIT_S):
+            return ErrorReply(code=ERR_UNAVAILABLE, message="the localiser is busy; try again")
+        return command.reply
+
+    def _on_set_pose(self, request: SetPoseRequest) -> Message:
+        pose = np.array([request.pose.x, request.pose.y, request.pose.yaw])
+        if not self.map.in_bounds(self.map.world_to_cell(pose[None, :2]))[0]:
+            return ErrorReply(code=ERR_BAD_REQUEST, message=f"pose {pose[:2]} lies outside the map")
+        sigma = np.sqrt(np.diag(request.covariance))
+
+        def apply() -> str:
+            self.engine.initialise_gaussian(pose, sigma)
+            self._after_reinit()
+            return f"reinitialised around {np.round(pose, 3).tolist()}"
+
+        return self._submit(apply)
+
+    def _on_global(self, request: GlobalLocaliseRequest) -> Message:
+        def apply() -> str:
+            self.engine.initialise_global()
+            self._after_reinit()
+            return f"global localisation with {self.engine.poses.shape[0]} particles"
+
+        return self._submit(apply)
+
+    def _after_reinit(self) -> None:
+        self.counts["reinitialisations"] += 1
+        self._last = None
+        self._set_initialised()
+        with self._status_lock:
+            self._status.update(pose=None, cov=None, converged=False)
+
+    def _on_status(self, request: StatusRequest) -> StatusReply:
+        with self._status_lock:
+            status = dict(self._status)
+        counters = dict(status.get("counters") or {})
+        if status["cov"] is not None:
+            cov = status["cov"]
+            for (i, a), (j, b) in ((x, y) for x in enumerate("xyw") for y in enumerate("xyw")):
+                if j >= i:
+                    counters[f"cov_{a}{b}"] = float(cov[i, j])
+        return StatusReply(
+            service=self.name, state=status["state"], converged=bool(status.get("converged")),
+            pose=status["pose"], counters=counters,
+        )  # fmt: skip
