@@ -189,3 +189,17 @@ def make_hotel(out: str | Path | None = None, seed: int = 0) -> MaterialMap:
         m.save(Path(out))
         m = MaterialMap.load(out)
     return m
+
+
+def place_name(x: float, y: float) -> str:
+    """Which part of the hotel the world point (x, y) [m] lies in: "corridor", "lobby" (west
+    of the rooms), "east end", or a room "S0".."S7" (south of the corridor) / "N0".."N7"."""
+    col, row = x / RESOLUTION, y / RESOLUTION
+    i = int((col - ROOMS_X0) // ROOM_W)
+    if CORRIDOR[0] <= row < CORRIDOR[1]:
+        return "corridor"
+    if i < 0:
+        return "lobby"
+    if i >= 8:
+        return "east end"
+    return f"{'S' if row < CORRIDOR[0] else 'N'}{i}"

@@ -1,22 +1,120 @@
-"""Run the simulated demo on the embedded hotel map (global localisation, distributed services).
+"""Run the simulated demo on the embedded hotel map, then say how it went.
 
-Not built yet: the distributed runtime (issue 4) provides it. This command says so and exits 1.
+Starts deploy/sim.yaml through the supervisor (raspectloc up): simulated odometry drives the
+robot from the lobby along the corridor into a room of maps/hotel, the simulated probe reads
+spectra, the localiser starts with no idea where the robot is (global localisation over the
+whole floor), the recorder writes an MCAP recording and the viewer a rerun .rrd file. The hotel's
+sixteen rooms have identical geometry: only their materials tell them apart.
+
+Afterwards it prints the accuracy against the simulated truth (ATE, RPE), the time to converge,
+the scans processed and dropped, the end-to-end latency, and where the recording and the .rrd
+are. Open the .rrd with `rerun FILE.rrd`.
+
+The run folder (default runs/demo-<time>) holds the deployment as run, every service's log,
+recording.mcap and sim.rrd.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
+import socket
+import subprocess
 import sys
+from pathlib import Path
+
+import yaml
+
+from raspectloc_common.errors import ConfigError, RaSpectLocError
+
+REPO = Path(__file__).resolve().parents[2]
+DEPLOYMENT = REPO / "deploy" / "sim.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    del parser  # no options until the demo exists
+    parser.add_argument("--out", type=Path, help="run folder (default runs/demo-<time>)")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="sim time per wall time (default: the deployment's, 2.0)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=None, help="seed of the simulation and the filter (default 0)"
+    )
+    parser.add_argument(
+        "--verbose", action="store_true", help="show every service's log lines as they come"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    del args
+    from raspectloc_common.run_summary import format_summary, summarise
+
+    if not DEPLOYMENT.is_file():
+        raise ConfigError(
+            f"{DEPLOYMENT}: not found (run the demo from a checkout of the repository)"
+        )
+    out = args.out or Path("runs") / f"demo-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    deployment = _deployment_copy(out, args.speed, args.seed)
     print(
-        "raspectloc demo: not built yet (it arrives with the distributed runtime, issue 4).",
-        file=sys.stderr,
+        f"raspectloc demo: running {DEPLOYMENT.relative_to(REPO)} (logs in {out}) ...", flush=True
     )
-    return 1
+    log_path = out / "supervisor.log"
+    command = [sys.executable, "-m", "services.cli", "up", str(deployment), "--log-dir", str(out)]
+    with open(log_path, "w") as log:
+        sink = None if args.verbose else log
+        status = subprocess.run(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT).returncode
+    if status != 0:
+        print(
+            f"raspectloc demo: the deployment failed (exit {status}); see {log_path}",
+            file=sys.stderr,
+        )
+        return 1
+    try:
+        summary = summarise(out / "recording.mcap")
+    except (ValueError, RaSpectLocError) as err:
+        print(f"raspectloc demo: cannot summarise the run: {err}", file=sys.stderr)
+        return 1
+    from raspectloc_common.hotel import place_name
+
+    print(format_summary(summary))
+    est, tru = (
+        summary.estimate.poses[-1],
+        summary.truth.interpolate([summary.estimate.stamps[-1]]).poses[0],
+    )
+    where_est, where_true = place_name(est[0], est[1]), place_name(tru[0], tru[1])
+    verdict = "the right place" if where_est == where_true else "THE WRONG PLACE"
+    print(f"  ended in              {where_est} (truth: {where_true}): {verdict}")
+    print(f"  recording             {out / 'recording.mcap'}   (raspectloc info / replay)")
+    print(f"  rerun file            {out / 'sim.rrd'}   (rerun {out / 'sim.rrd'})")
+    return 0
+
+
+def _deployment_copy(out: Path, speed: float | None, seed: int | None) -> Path:
+    """deploy/sim.yaml, adjusted for this run: a free router port, a unique key root, the repo
+    as working folder, and the chosen speed and seed."""
+    data = yaml.safe_load(DEPLOYMENT.read_text())
+    data["workdir"] = str(REPO)
+    data["robot"] = f"demo{out.resolve().stat().st_ino}"
+    data["router"]["listen"] = [f"tcp/127.0.0.1:{_free_port()}"]
+    if seed is not None:
+        if seed < 0:
+            raise ConfigError(f"--seed: must be >= 0, got {seed}")
+        data["scenario"]["seed"] = seed
+    if speed is not None:
+        if not speed > 0:
+            raise ConfigError(f"--speed: must be positive, got {speed}")
+        data["services"]["odometry"]["config"]["sim"]["speed"] = speed
+    path = out / "deployment.yaml"
+    path.write_text(
+        f"# Generated by raspectloc demo from {DEPLOYMENT}\n"
+        + yaml.safe_dump(data, sort_keys=False)
+    )
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -110,3 +110,12 @@ def test_committed_map_matches_the_generator(floor):
     np.testing.assert_array_equal(committed.legend_id, floor.legend_id)
     np.testing.assert_allclose(committed.spectra, floor.spectra, rtol=1e-11)
     assert committed.materials == floor.materials
+
+
+def test_place_names():
+    from raspectloc_common.hotel import place_name
+
+    assert place_name(20.0, 7.5) == "corridor"
+    assert place_name(1.0, 3.0) == "lobby"
+    assert place_name(2.1, 3.0) == "S0" and place_name(30.0, 5.0) == "S6"
+    assert place_name(37.9, 12.0) == "N7" and place_name(39.0, 12.0) == "east end"
