@@ -332,6 +332,14 @@ class MaterialMcl:
         self.counters["recoveries"] += 1
         return True
 
+    @property
+    def last_update_odometry(self) -> np.ndarray | None:
+        """Odometry pose (3,) (odom frame) at the last filter update, None before the first.
+
+        With the estimate it fixes the map <- odom relation, so a restarted localiser can carry
+        a saved pose forward by the odometry travelled since."""
+        return None if self._last_odom is None else self._last_odom.copy()
+
     def estimate(self) -> PoseEstimate:
         """Current pose estimate: mean and covariance of the heaviest particle cluster."""
         return clustered_estimate(self.poses, np.exp(self.log_weights - self.log_weights.max()))

@@ -48,6 +48,7 @@ class OdometryFeeder:
         self._stamps: list[float] = []
         self._poses: list[tuple[float, float, float]] = []
         self._newest = -np.inf
+        self._newest_pose: tuple[float, float, float] | None = None
         self._last_fed = -np.inf
         self.received = 0
         self.rejected = 0
@@ -60,8 +61,14 @@ class OdometryFeeder:
         self._stamps.append(stamp_s)
         self._poses.append(pose)
         self._newest = stamp_s
+        self._newest_pose = pose
         self.received += 1
         return True
+
+    @property
+    def newest_pose(self) -> tuple[float, float, float] | None:
+        """The newest accepted odometry pose (odom frame), fed or not; None before any."""
+        return self._newest_pose
 
     @property
     def pending(self) -> int:

@@ -20,6 +20,7 @@ import numpy as np
 
 from raspectloc_common import keys
 from raspectloc_common.bus import Bus, open_session
+from raspectloc_common.geometry import compose, relative
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
 from raspectloc_common.messages import (
@@ -99,6 +100,7 @@ class LocaliserService:
         self._last: UpdateResult | None = None
         self._last_stamp_ns = -1
         self._initialised = False
+        self._pending_saved: tuple[SavedPose, np.ndarray] | None = None
         self._next_diag = self._next_particles = self._next_save = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -151,6 +153,12 @@ class LocaliserService:
                 init = fallback
             else:
                 sigma = saved.sigma(np.asarray(init.sigma))
+                if saved.odom is not None:
+                    # Carry the pose forward by the odometry since it was saved (the robot kept
+                    # moving while the localiser was down): wait for the first odometry sample.
+                    self._pending_saved = (saved, sigma)
+                    self._set_state("waiting_for_odometry")
+                    return
                 self.engine.initialise_gaussian(saved.pose, sigma)
                 log.info("initial pose: saved %s (sigma %s) from %s",
                          np.round(saved.pose, 3), np.round(sigma, 3), path)  # fmt: skip
@@ -165,6 +173,19 @@ class LocaliserService:
         else:  # truth_offset: waits for the first Truth message in the main loop
             self._pending_truth_init = init
             self._set_state("waiting_for_truth")
+
+    def _try_saved_init(self) -> None:
+        odom_now = self.feeder.newest_pose
+        if odom_now is None:
+            return
+        saved, sigma = self._pending_saved
+        pose = compose(saved.pose, relative(saved.odom, np.asarray(odom_now)))
+        self.engine.initialise_gaussian(pose, sigma)
+        log.info("initial pose: saved %s carried by odometry to %s (sigma %s) from %s",
+                 np.round(saved.pose, 3), np.round(pose, 3), np.round(sigma, 3),
+                 self.params.state_file)  # fmt: skip
+        self._pending_saved = None
+        self._set_initialised()
 
     def _try_truth_init(self) -> None:
         try:
@@ -193,7 +214,10 @@ class LocaliserService:
         self._drain_commands()
         self._drain_odometry()
         if not self._initialised:
-            self._try_truth_init()
+            if self._pending_saved is not None:
+                self._try_saved_init()
+            else:
+                self._try_truth_init()
             item = None
             stop.wait(_POLL_S)
         else:
@@ -352,10 +376,13 @@ class LocaliserService:
         now = time.monotonic()
         if not force and now < self._next_save:
             return
-        self._next_save = now + self.params.state_period_s
         est = self._last.estimate
+        if est.position_std >= self.params.converged_std_m:
+            return  # an unconverged pose would make a restart resume from the wrong place
+        self._next_save = now + self.params.state_period_s
         try:
-            save_state(path, SavedPose(est.pose, est.covariance, self._last_stamp_ns))
+            odom = self.engine.last_update_odometry
+            save_state(path, SavedPose(est.pose, est.covariance, self._last_stamp_ns, odom))
         except OSError as err:
             log.warning("cannot save the pose to %s: %s", path, err)
 

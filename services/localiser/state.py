@@ -33,11 +33,13 @@ class StateError(RaSpectLocError):
 
 @dataclass(frozen=True)
 class SavedPose:
-    """pose : (3,) [m, m, rad]; covariance : (3, 3) [m^2, m^2, rad^2]; stamp_ns : int [ns]."""
+    """pose : (3,) [m, m, rad]; covariance : (3, 3) [m^2, m^2, rad^2]; stamp_ns : int [ns];
+    odom : (3,) odometry pose (odom frame) at the same instant, or None (older files)."""
 
     pose: np.ndarray
     covariance: np.ndarray
     stamp_ns: int
+    odom: np.ndarray | None = None
 
     def sigma(self, floor: np.ndarray | tuple[float, float, float]) -> np.ndarray:
         """Standard deviations (3,) from the covariance diagonal, at least ``floor``."""
@@ -54,6 +56,7 @@ def save_state(path: str | Path, saved: SavedPose) -> None:
         "stamp_ns": int(saved.stamp_ns),
         "pose": [float(v) for v in saved.pose],
         "covariance": [[float(v) for v in row] for row in np.asarray(saved.covariance)],
+        "odom": None if saved.odom is None else [float(v) for v in saved.odom],
         "saved_unix_s": time.time(),
     }
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -103,7 +106,8 @@ def load_state(path: str | Path) -> SavedPose:
     stamp = body.get("stamp_ns")
     if isinstance(stamp, bool) or not isinstance(stamp, int) or stamp < 0:
         raise StateError(f"{path}: stamp_ns must be an integer >= 0, got {stamp!r}")
-    return SavedPose(pose, cov, stamp)
+    odom = None if body.get("odom") is None else _numbers(path, body, "odom", (3,))
+    return SavedPose(pose, cov, stamp, odom)
 
 
 def _numbers(path: Path, body: dict, key: str, shape: tuple[int, ...]) -> np.ndarray:
