@@ -63,7 +63,10 @@ def tour_runs(grid_map, truth, repeats: int) -> list[dict]:
         rows.append({"name": name, "wall": statistics.median(walls), "walls": walls,
                      "breakdown": breakdowns[k], "ate": ates[k], "updates": result.report["updates"],
                      "real": truth.duration})  # fmt: skip
-        print(f"{name}: {statistics.median(walls):.2f} s (runs {', '.join(f'{w:.2f}' for w in walls)})", flush=True)
+        print(
+            f"{name}: {statistics.median(walls):.2f} s (runs {', '.join(f'{w:.2f}' for w in walls)})",
+            flush=True,
+        )
     return rows
 
 
@@ -81,8 +84,13 @@ def latency_rows(grid_map, truth) -> list[dict]:
         segment = truth.between(truth.stamps[0], truth.stamps[0] + 60.0)
         scenario = Scenario.build(grid_map, segment, preset, 0)
         for particles in (1_000, 10_000, 100_000):
-            params = replace(filter_params_for(preset, particles=particles), update_min_d=0.0, update_min_a=0.0)
-            mcl = MaterialMcl(grid_map, params, Preprocessor(PreprocessingParams(), grid_map.axis), 0)
+            params = replace(
+                filter_params_for(preset, particles=particles),
+                update_min_d=0.0, update_min_a=0.0, odometry_buffer_s=120.0,  # whole segment at once
+            )  # fmt: skip
+            mcl = MaterialMcl(
+                grid_map, params, Preprocessor(PreprocessingParams(), grid_map.axis), 0
+            )
             mcl.initialise_gaussian(segment.poses[0], np.array([0.05, 0.05, 0.05]))
             mcl.add_odometry(scenario.odometry.stamps, scenario.odometry.poses)
             times = []
@@ -95,12 +103,17 @@ def latency_rows(grid_map, truth) -> list[dict]:
             times = np.array(times[5:]) * 1e3  # skip the first updates (annealing, cache fill)
             rows.append({"bearings": bearings, "particles": particles, "p50": float(np.median(times)),
                          "p99": float(np.percentile(times, 99)), "cache_mb": mcl.cache.nbytes / 1e6})  # fmt: skip
-            print(f"{bearings} bearings, {particles} particles: p50 {rows[-1]['p50']:.1f} ms", flush=True)
+            print(
+                f"{bearings} bearings, {particles} particles: p50 {rows[-1]['p50']:.1f} ms",
+                flush=True,
+            )
     return rows
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--dataset", type=Path, required=True)
     parser.add_argument("--report", type=Path, required=True)
     parser.add_argument("--repeats", type=int, default=3)
@@ -140,7 +153,9 @@ def main() -> int:
             "## Per-update latency (converged filter, every scan updates)", "",
             "| bearings | particles | p50 [ms] | p99 [ms] | panorama cache [MB] |", "|---|---|---|---|---|"]  # fmt: skip
     for r in latency:
-        out.append(f"| {r['bearings']} | {r['particles']:,} | {r['p50']:.1f} | {r['p99']:.1f} | {r['cache_mb']:.1f} |")
+        out.append(
+            f"| {r['bearings']} | {r['particles']:,} | {r['p50']:.1f} | {r['p99']:.1f} | {r['cache_mb']:.1f} |"
+        )
     out += ["", f"Peak resident memory of the benchmark process: {peak_mb:.0f} MB.", "",
             "## How to reproduce", "", f"    {cmd}", ""]  # fmt: skip
     args.report.parent.mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-
 if TYPE_CHECKING:
     from raspectloc_common.spectra import BaselineParams, SpectralAxis
 

@@ -269,23 +269,38 @@ if numba is not None:
         else:
             x[:] = 0.0
 
-    @numba.njit(cache=True)
     def pipeline_rows(y, spike_args, qt, max_iter, tol, clip, norm) -> np.ndarray:
         """despike -> modpoly (skipped when qt has no rows) -> clip -> normalise, per row.
 
         y (k, n) -> new (k, n). spike_args: (threshold, window, max_width) or window 0 for
         no despiking; norm: 0 none, 1 sum, 2 max, 3 vector. One row at a time stays in the
         L1 cache, and the only allocation is the result: the numpy tail alone (subtract,
-        clip, normalise: three (k, n) temporaries) took 0.6 ms for (361, 512).
+        clip, normalise: three (k, n) temporaries) took 0.6 ms for (361, 512). Rows are
+        independent, so they are split into one block per thread (each with its own scratch
+        buffers) and run on all cores.
         """
-        k, n = y.shape
+        blocks = min(numba.get_num_threads(), max(y.shape[0], 1))
+        return _pipeline_parallel(y, spike_args, qt, max_iter, tol, clip, norm, blocks)
+
+    @numba.njit(cache=True, parallel=True)
+    def _pipeline_parallel(y, spike_args, qt, max_iter, tol, clip, norm, blocks) -> np.ndarray:
+        k = y.shape[0]
+        out = np.empty(y.shape)
+        for j in numba.prange(blocks):
+            _pipeline_block(y, out, j * k // blocks, (j + 1) * k // blocks, spike_args, qt,
+                            max_iter, tol, clip, norm)  # fmt: skip
+        return out
+
+    @numba.njit(cache=True)
+    def _pipeline_block(y, out, lo, hi, spike_args, qt, max_iter, tol, clip, norm) -> None:
+        """``pipeline_rows`` for rows lo..hi-1, written into ``out``."""
+        n = y.shape[1]
         t, window, max_width = spike_args
-        out = np.empty((k, n))
         d, buf, z, cand = np.empty(n - 1), np.empty(n - 1), np.empty(n - 1), np.empty(n - 1)
         spike = np.zeros(n, dtype=np.bool_)
         clean, b, w = np.empty(n), np.empty(n), np.empty(n)
         c, cn = np.empty(qt.shape[0]), np.empty(qt.shape[0])
-        for r in range(k):
+        for r in range(lo, hi):
             if window > 0:
                 _despike_row(y[r], clean, t, window, max_width, d, buf, z, cand, spike)
             else:
@@ -299,4 +314,3 @@ if numba is not None:
             # The clip floor (CLIP_FLOOR) scales with the row before the baseline.
             floor = CLIP_FLOOR * _max4(clean, True) if clip else -1.0
             _finish_row(out[r], floor, norm)
-        return out

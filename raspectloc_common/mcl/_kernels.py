@@ -72,7 +72,7 @@ if numba is not None:
             if t > max_cells:
                 return -1.0, -1, -1
 
-    @numba.njit(cache=True, parallel=False)
+    @numba.njit(cache=True, parallel=True)
     def cast_panoramas(
         occupied,
         clearance,
@@ -89,7 +89,7 @@ if numba is not None:
         ranges_out (K, bins) float64 [cells], -1 for no hit; material_out (K, bins) int.
         """
         step = 2.0 * math.pi / bins
-        for k in range(cells.shape[0]):
+        for k in numba.prange(cells.shape[0]):  # cells are independent: both cores
             x = cells[k, 0] + 0.5
             y = cells[k, 1] + 0.5
             for b in range(bins):
@@ -126,7 +126,7 @@ if numba is not None:
             out[i] = acc
         return out
 
-    @numba.njit(cache=True)
+    @numba.njit(cache=True, parallel=True)
     def sum_panorama_simultaneous(panorama, slots, yaws, bearings, bin_width, table):
         """out[i] = sum_r table[r, panorama[slots[i], bin(yaws[i] + bearings[r])] + 1].
 
@@ -134,16 +134,22 @@ if numba is not None:
         table (R, M + 1) with column 0 for "no material".
         """
         n, r_count, bins = slots.shape[0], bearings.shape[0], panorama.shape[1]
+        # Bin positions, shifted by two turns so that every sum below is positive (yaw and
+        # bearing each lie within one turn), which keeps the rounding and modulo cheap.
+        bearing_pos = bearings / bin_width + 2.0 * bins
         out = np.zeros(n)
-        for i in range(n):
+        for i in numba.prange(n):  # particles are independent: both cores
             s = slots[i]
             acc = 0.0
-            for r in range(r_count):
-                if s < 0:
+            if s < 0:
+                for r in range(r_count):
                     acc += table[r, 0]
-                else:
-                    b = int(np.rint((yaws[i] + bearings[r]) / bin_width)) % bins
-                    acc += table[r, panorama[s, b] + 1]
+            else:
+                yaw_pos = yaws[i] / bin_width
+                row = panorama[s]
+                for r in range(r_count):
+                    b = int(np.rint(yaw_pos + bearing_pos[r])) % bins
+                    acc += table[r, row[b] + 1]
             out[i] = acc
         return out
 

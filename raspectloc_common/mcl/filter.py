@@ -209,7 +209,9 @@ class MaterialMcl:
             usable = np.any(processed > 0, axis=1)
             rows = np.flatnonzero(has)[usable]
             if rows.size:
-                likelihood[rows] = self.similarity.likelihood(processed[usable])
+                # The preprocessor output is finite and non-negative and the all-zero rows are
+                # gone, so the similarity need not check it again.
+                likelihood[rows] = self.similarity.likelihood(processed[usable], validate=False)
             has = has.copy()
             has[np.flatnonzero(has)[~usable]] = False
         return Observation(
