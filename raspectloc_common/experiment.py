@@ -1,4 +1,5 @@
-"""Offline localisation runs: a simulated scenario through the filter, scored against the truth.
+"""Offline localisation runs: a simulated scenario (or a recording) through the filter, scored
+against the truth.
 
 This is the fast, deterministic path for tests and benchmarks (``raspectloc localise``). The
 filter is fed exactly as the localiser service feeds it: odometry samples up to each scan's
@@ -15,6 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -214,3 +216,125 @@ def _metrics(truth: Trajectory, estimate: Trajectory) -> dict[str, Any]:
         out["rpe"] = None
         out["rpe_note"] = str(err)
     return out
+
+
+def run_recording(
+    path: str | Path,
+    grid_map: MaterialMap,
+    params: FilterParams,
+    preprocessing: PreprocessingParams,
+    init: InitialPose,
+    seed: int = 0,
+    start_pose: np.ndarray | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run the filter over a recording's ``odom`` and ``probe/scan`` messages.
+
+    Scored against the recording's ``sim/truth`` when it has one. The filter starts from
+    ``start_pose`` (3,) with ``init.sigma``, else from the truth's first pose plus a seeded
+    offset (as ``run_scenario``), else globally. Scans are fed like the localiser service
+    feeds them: odometry up to each scan's last reading plus one sample, then the scan.
+    """
+    from raspectloc_common import keys
+    from raspectloc_common.recording import iter_messages
+
+    odom_t, odom_p, truth_t, truth_p, scans = [], [], [], [], []
+    for item in iter_messages(path, keys=(keys.ODOM, keys.PROBE_SCAN, keys.SIM_TRUTH)):
+        msg = item.message
+        if item.topic == keys.ODOM:
+            odom_t.append(msg.header.stamp_ns / 1e9)
+            odom_p.append((msg.pose.x, msg.pose.y, msg.pose.yaw))
+        elif item.topic == keys.SIM_TRUTH:
+            truth_t.append(msg.header.stamp_ns / 1e9)
+            truth_p.append((msg.pose.x, msg.pose.y, msg.pose.yaw))
+        else:
+            scans.append(msg)
+    if len(odom_t) < 2 or not scans:
+        raise TrajectoryError(
+            f"{path}: needs odom and probe/scan messages (got {len(odom_t)} odometry, {len(scans)} scans)"
+        )
+    odom = _increasing(np.array(odom_t), np.array(odom_p), f"{path}: odom")
+    truth = (
+        _increasing(np.array(truth_t), np.array(truth_p), f"{path}: sim/truth")
+        if len(truth_t) > 1
+        else None
+    )
+    preprocessor = Preprocessor(preprocessing, grid_map.axis)
+    mcl = MaterialMcl(
+        grid_map, params, preprocessor, np.random.SeedSequence(seed, spawn_key=(_FILTER_STREAM,))
+    )
+    start = _recording_start(mcl, init, seed, start_pose, truth)
+    stamps, poses, filter_s, fed = [], [], 0.0, 0
+    scans.sort(key=lambda s: int(s.stamps_ns.max()))
+    for i, msg in enumerate(scans):
+        stamps_s = msg.stamps_ns / 1e9
+        upto = min(int(np.searchsorted(odom.stamps, stamps_s.max(), side="right")) + 1, len(odom))
+        if upto > fed:
+            mcl.add_odometry(odom.stamps[fed:upto], odom.poses[fed:upto])
+            fed = upto
+        t0 = time.perf_counter()
+        result = mcl.process_scan(
+            Scan(stamps_s, msg.bearings, msg.ranges, msg.spectra, msg.has_spectrum)
+        )
+        filter_s += time.perf_counter() - t0
+        if result is not None:
+            stamps.append(result.stamp)
+            poses.append(result.estimate.pose)
+        if progress is not None:
+            progress(i + 1, len(scans))
+    if not stamps:
+        raise TrajectoryError(
+            f"{path}: no filter update (the robot never moved enough, or odometry never covered a scan)"
+        )
+    estimate = Trajectory(np.array(stamps), np.array(poses), f"estimate({Path(path).name})")
+    report: dict[str, Any] = {
+        "software": {"raspectloc": __version__}, "seed": seed, "recording": str(path),
+        "map": str(grid_map.source) if grid_map.source else None,
+        "filter": to_mapping(params), "preprocessing": to_mapping(preprocessing),
+        "init": {"mode": "global" if start is None else "gaussian",
+                 "sigma": None if init.sigma is None else list(init.sigma),
+                 "start": None if start is None else start.tolist()},
+        "scans": len(scans), "updates": int(mcl.counters["updates"]), "counters": dict(mcl.counters),
+        "timing": {"filter_wall_s": filter_s, "real_time_s": float(odom.stamps[-1] - odom.stamps[0]),
+                   "filter_breakdown_s": dict(mcl.timing)},
+    }  # fmt: skip
+    errors = np.full(len(estimate), np.nan)
+    if truth is not None:
+        inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
+        scored = estimate.subset(np.flatnonzero(inside))
+        if len(scored):
+            errors[inside] = np.hypot(
+                *(scored.poses[:, :2] - truth.interpolate(scored.stamps).poses[:, :2]).T
+            )
+            report["metrics"] = _metrics(truth, scored)
+            report["final_error_m"] = float(errors[inside][-1])
+    return RunResult(estimate, report, errors)
+
+
+def _increasing(stamps: np.ndarray, poses: np.ndarray, what: str) -> Trajectory:
+    """Drop repeated or out-of-order samples (a replayed or restarted source may repeat)."""
+    keep = np.ones(stamps.size, dtype=bool)
+    keep[1:] = stamps[1:] > np.maximum.accumulate(stamps)[:-1]
+    if keep.sum() < 2:
+        raise TrajectoryError(f"{what}: fewer than 2 increasing stamps")
+    return Trajectory(stamps[keep], poses[keep], what)
+
+
+def _recording_start(
+    mcl: MaterialMcl, init: InitialPose, seed: int, start_pose, truth
+) -> np.ndarray | None:
+    if init.sigma is None:
+        mcl.initialise_global()
+        return None
+    sigma = np.asarray(init.sigma)
+    if start_pose is not None:
+        start = np.asarray(start_pose, dtype=np.float64)
+    elif truth is not None:
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_INIT_STREAM,)))
+        start = truth.poses[0] + rng.standard_normal(3) * sigma
+    else:
+        raise TrajectoryError(
+            "the recording has no sim/truth: give --init-pose X Y YAW, or --init global"
+        )
+    mcl.initialise_gaussian(start, sigma)
+    return start

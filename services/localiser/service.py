@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import resource
 import threading
 import time
 from collections.abc import Callable
@@ -360,6 +361,8 @@ class LocaliserService:
             "odometry_received": self.feeder.received,
             "odometry_rejected": self.feeder.rejected,
             "particles": int(self.engine.poses.shape[0]),
+            "memory_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "panorama_cells": int(self.engine.cache.cells_filled),
             **self.latency.summary("latency_receipt_to_pose"),
             **self.stamp_latency.summary("latency_stamp_to_pose"),
         }

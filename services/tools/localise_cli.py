@@ -1,9 +1,13 @@
-"""Run the localiser offline over a simulated scenario.
+"""Run the localiser offline over a simulated scenario, or over a recording.
 
-Simulates odometry and probe readings along a ground-truth trajectory (TUM) with a named
-preset, runs the particle filter, writes the estimate at every filter update (TUM) and a JSON
-report: the preset's and the filter's parameters, ATE/RPE against the truth, the update count,
-and the filter's own wall time apart from the simulation's.
+With --truth: simulates odometry and probe readings along a ground-truth trajectory (TUM)
+with a named preset, runs the particle filter, writes the estimate at every filter update
+(TUM) and a JSON report: the preset's and the filter's parameters, ATE/RPE against the truth,
+the update count, and the filter's own wall time apart from the simulation's.
+
+With --recording IN.mcap: runs the same engine over the recording's odom and probe/scan
+messages (scored against its sim/truth when it has one; start with --init-pose, --init-sigma
+around the recorded truth, or --init global).
 
 Example (the paper's setting, materials only):
   raspectloc localise --map maps/cvssp --truth tour0.tum --preset paper --seed 0 \\
@@ -32,7 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from raspectloc_common.sim.presets import preset_names
 
     parser.add_argument("--map", required=True, type=Path, help="material map folder")
-    parser.add_argument("--truth", required=True, type=Path, help="ground-truth trajectory (TUM)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--truth", type=Path, help="ground-truth trajectory (TUM) to simulate along"
+    )
+    source.add_argument(
+        "--recording", type=Path, help="an MCAP recording (raspectloc record) to run over"
+    )
+    parser.add_argument(
+        "--init-pose", nargs=3, type=float, metavar=("X", "Y", "YAW"),
+        help="with --recording: start here [m m rad] with --init-sigma (default: the recorded truth's first pose)",
+    )  # fmt: skip
     parser.add_argument(
         "--preset",
         default="paper",
@@ -101,16 +115,14 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
     grid_map = MaterialMap.load(args.map)
+    if args.recording is not None:
+        return _run_recording(args, grid_map)
     truth = read_tum(args.truth)
     check_truth(truth, grid_map, str(args.truth))
     preset = load_preset(args.preset)
     overrides = _filter_overrides(args)
     params = filter_params_for(preset, **overrides)
-    preprocessing = (
-        from_mapping(PreprocessingParams, load_yaml(args.preprocessing), str(args.preprocessing))
-        if args.preprocessing
-        else PreprocessingParams()
-    )
+    preprocessing = _preprocessing(args)
     with_ranges = args.ranges or params.uses_range
     t0 = time.perf_counter()
     scenario = Scenario.build(grid_map, truth, preset, args.seed, with_ranges=with_ranges)
@@ -130,6 +142,44 @@ def run(args: argparse.Namespace) -> int:
         args.report.write_text(json.dumps(result.report, indent=2, default=float) + "\n")
     _print_summary(result.report)
     return 0
+
+
+def _run_recording(args: argparse.Namespace, grid_map: MaterialMap) -> int:
+    from raspectloc_common.experiment import InitialPose, filter_params_for, run_recording
+    from raspectloc_common.sim.presets import load_preset
+
+    params = filter_params_for(load_preset(args.preset), **_filter_overrides(args))
+    preprocessing = _preprocessing(args)
+    init = InitialPose(sigma=None if args.init == "global" else tuple(args.init_sigma))
+    with progress_reporter("localising", enabled=not args.quiet) as progress:
+        result = run_recording(args.recording, grid_map, params, preprocessing, init, args.seed,
+                               args.init_pose, progress)  # fmt: skip
+    _write_outputs(args, result)
+    timing = result.report["timing"]
+    line = f"updates {result.report['updates']} from {result.report['scans']} scans; filter {timing['filter_wall_s']:.2f} s"
+    if "metrics" in result.report:
+        ate = result.report["metrics"]["ate"]["translation_m"]
+        line += f"; ATE rmse {ate['rmse']:.4f} m, final {result.report['final_error_m']:.4f} m"
+    print(line)
+    return 0
+
+
+def _preprocessing(args: argparse.Namespace) -> PreprocessingParams:
+    if args.preprocessing:
+        return from_mapping(
+            PreprocessingParams, load_yaml(args.preprocessing), str(args.preprocessing)
+        )
+    return PreprocessingParams()
+
+
+def _write_outputs(args: argparse.Namespace, result) -> None:
+    from raspectloc_common.trajectory import write_tum
+
+    if args.out:
+        write_tum(args.out, result.estimate)
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(result.report, indent=2, default=float) + "\n")
 
 
 def _filter_overrides(args: argparse.Namespace) -> dict:

@@ -98,3 +98,72 @@ def test_short_cvssp_run_converges(cvssp_dataset, tmp_path):
     result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((2.0, 2.0, 2.0)))
     assert result.errors[-1] < 0.05
     assert np.median(result.errors) < 0.05
+
+
+def _record_scenario(path, scenario):
+    """Write the scenario's odometry, truth and scans as a recording (no Zenoh needed)."""
+    from raspectloc_common import codec, keys
+    from raspectloc_common import messages as m
+    from raspectloc_common.recording import RecordingWriter, WriterParams
+
+    writer = RecordingWriter(path, WriterParams(), root="test")
+    events = []
+    for t, p in zip(scenario.odometry.stamps, scenario.odometry.poses, strict=True):
+        events.append(
+            (
+                round(t * 1e9),
+                keys.ODOM,
+                m.Odometry(
+                    header=m.Header(stamp_ns=round(t * 1e9)),
+                    pose=m.Pose2D(x=p[0], y=p[1], yaw=p[2]),
+                ),
+            )
+        )
+    for t, p in zip(scenario.truth.stamps, scenario.truth.poses, strict=True):
+        events.append(
+            (
+                round(t * 1e9),
+                keys.SIM_TRUTH,
+                m.Truth(
+                    header=m.Header(stamp_ns=round(t * 1e9)),
+                    pose=m.Pose2D(x=p[0], y=p[1], yaw=p[2]),
+                ),
+            )
+        )
+    for i in range(len(scenario)):
+        r = scenario.scan(i)
+        ns = np.rint(r.stamps * 1e9).astype(np.int64)
+        scan = m.ProbeScan(
+            header=m.Header(seq=i, stamp_ns=int(ns.max())), stamps_ns=ns, bearings=r.bearings, ranges=r.ranges,
+            spectra=np.where(r.has_spectrum[:, None], r.spectra, 0.0), has_spectrum=r.has_spectrum, axis=r.axis,
+            integration_time_s=0.01, laser_power_mw=100.0,
+        )  # fmt: skip
+        events.append((int(ns.max()) + 1, keys.PROBE_SCAN, scan))
+    for t_ns, topic, msg in sorted(events, key=lambda e: e[0]):
+        writer.write(topic, msg.ENCODING, codec.encode(msg), t_ns, t_ns)
+    writer.close()
+
+
+def test_run_over_a_recording_matches_the_simulated_run(hotel, small_preset, tmp_path):
+    from raspectloc_common.experiment import run_recording
+
+    truth = corridor_truth(duration=10.0)
+    scenario = Scenario.build(hotel, truth, small_preset, seed=2)
+    path = tmp_path / "run.mcap"
+    _record_scenario(path, scenario)
+    params = filter_params_for(small_preset, particles=200)
+    live = run_scenario(scenario, params, PreprocessingParams(), InitialPose((0.3, 0.3, 0.3)))
+    replayed = run_recording(
+        path, hotel, params, PreprocessingParams(), InitialPose((0.3, 0.3, 0.3)), seed=2
+    )
+    assert replayed.report["updates"] == live.report["updates"]
+    np.testing.assert_allclose(
+        replayed.estimate.poses[:, :2], live.estimate.poses[:, :2], atol=1e-6
+    )
+    assert replayed.report["metrics"]["ate"]["translation_m"]["rmse"] < 0.3
+    from raspectloc_common.recording import RecordingWriter, WriterParams
+
+    bare = tmp_path / "bare.mcap"
+    RecordingWriter(bare, WriterParams(), root="test").close()
+    with pytest.raises(TrajectoryError, match=r"bare.mcap: needs odom and probe/scan messages"):
+        run_recording(bare, hotel, params, PreprocessingParams(), InitialPose((0.3, 0.3, 0.3)))
