@@ -79,6 +79,7 @@ class SimProbeDriver:
         self._scenario = self._base
         self.params = params
         self.probe_id = params.probe_id or f"sim:{preset.name}"
+        self._counts_fit_float32 = preset.probe.full_scale_counts <= 2**24
         self._clock = context.clock
         self._per_reading = context.per_reading
         self._stamps_ns = to_ns(self._base.schedule.stamps)
@@ -184,6 +185,10 @@ class SimProbeDriver:
         if settings.laser_power_mw <= 0:
             has = np.zeros_like(has)
         spectra = np.where(has[:, None], readings.spectra[lo:hi], 0.0)  # message: zeros, not NaN
+        if self._counts_fit_float32:
+            # ADC counts are whole numbers up to full scale: float32 holds them exactly and
+            # halves the payload (and the recordings; benchmarks/reports/2026-12-14-replay.md).
+            spectra = spectra.astype(np.float32)
         stamps = self._stamps_ns[i, lo:hi]
         return ProbeScan(
             header=Header(seq=0, stamp_ns=int(stamps[-1]), frame="robot"),
