@@ -208,9 +208,12 @@ def _cpu() -> str:
 
 
 def _version(name: str) -> str:
+    """Installed version of distribution ``name`` (e.g. "numba", "eclipse-zenoh")."""
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
-        return __import__(name).__version__
-    except ImportError:
+        return version(name)
+    except PackageNotFoundError:
         return "not installed"
 
 
