@@ -51,63 +51,23 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-from pathlib import Path
-from typing import Any
 
 from raspectloc_common import keys
-from raspectloc_common.bus import BusConfig
-from raspectloc_common.config import from_mapping, load_yaml
-from raspectloc_common.errors import ConfigError
+from services._service_cli import add_bus_arguments, load_service_config, stop_on_signals
 
 SECTION = "odometry"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, type=Path, help="service config (YAML)")
-    parser.add_argument("--root", help="key root, e.g. rsl/robot (overrides bus.root)")
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
-        "overrides bus.connect)",
-    )
-    parser.add_argument(
-        "--name", default=SECTION, help=f"service name for the health token (default {SECTION})"
-    )
-
-
-def load_config(path: Path, args: argparse.Namespace) -> tuple[BusConfig, Any]:
-    """(BusConfig, raw service section) from ``path``, with the command-line overrides."""
-    data = load_yaml(path)
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping with 'bus' and '{SECTION}' sections")
-    unknown = sorted(set(data) - {"bus", SECTION})
-    if unknown:
-        raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: bus, {SECTION})")
-    bus = data.get("bus") or {}
-    if not isinstance(bus, dict):
-        raise ConfigError(f"{path}: bus: expected a mapping, got {type(bus).__name__}")
-    bus = dict(bus)
-    if args.root:
-        bus["root"] = args.root
-    if args.connect:
-        bus["connect"] = list(args.connect)
-    return from_mapping(BusConfig, bus, f"{path}: bus"), data.get(SECTION)
+    add_bus_arguments(parser, SECTION)
 
 
 def run(args: argparse.Namespace) -> int:
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     from services.odometry.service import main, parse_section
 
     name = keys.validate_chunk(args.name, "--name")
-    bus_config, section = load_config(args.config, args)
+    bus_config, section = load_service_config(args, SECTION)
     params, source_params = parse_section(section, f"{args.config}: {SECTION}")
     logging.getLogger(__name__).info("starting %s (source %s)", name, params.source)
     return main(params, source_params, bus_config, name, stop)

@@ -14,18 +14,12 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from collections.abc import Mapping
 from typing import Any
 
-from raspectloc_common import keys
-from raspectloc_common.bus import BusConfig
-from raspectloc_common.config import from_mapping, load_yaml
-from raspectloc_common.errors import ConfigError
+from raspectloc_common.config import from_mapping
+from services._service_cli import add_bus_arguments, load_service_config, stop_on_signals
 from services.recorder.service import RecorderParams, run_recorder
-
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 # command-line flag -> RecorderParams field (flags left unset keep the config file's values)
 _FLAGS = {
@@ -44,7 +38,7 @@ _FLAGS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("output", nargs="?", help="output file OUT.mcap")
-    add_bus_arguments(parser)
+    add_bus_arguments(parser, "recorder", config_required=False)
     parser.add_argument("--keys", nargs="+", metavar="EXPR", help="key expressions (default **)")
     parser.add_argument("--exclude", metavar="REGEX", help="do not record keys matching REGEX")
     split = parser.add_mutually_exclusive_group()
@@ -56,36 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--deployment", metavar="FILE", help="attach this deployment file")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--overwrite", action="store_true", default=None, help="replace files")
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="YAML with 'bus:' and a service section")
-    parser.add_argument("--name", default=None, help="service name for the health token")
-    parser.add_argument("--root", help=f"key root (default {keys.root_for()})")
-    parser.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help=f"router (default {DEFAULT_CONNECT})"
-    )
-
-
-def load_config(args: argparse.Namespace, section: str) -> tuple[BusConfig, dict[str, Any]]:
-    """Bus config and the raw service section from ``--config`` (if any) and the bus flags."""
-    bus: dict[str, Any] = {"mode": "client", "connect": [DEFAULT_CONNECT]}
-    body: dict[str, Any] = {}
-    if args.config:
-        doc = load_yaml(args.config) or {}
-        if not isinstance(doc, Mapping):
-            raise ConfigError(f"{args.config}: expected a mapping with 'bus' and '{section}'")
-        unknown = sorted(set(doc) - {"bus", section})
-        if unknown:
-            raise ConfigError(f"{args.config}: unknown section {unknown[0]!r}")
-        bus.update(doc.get("bus") or {})
-        body = dict(doc.get(section) or {})
-    if args.root:
-        bus["root"] = args.root
-    if args.connect:
-        bus["connect"] = args.connect
-    where = args.config or "command line"
-    return from_mapping(BusConfig, bus, f"{where}: bus"), body
 
 
 def validate_config(section: Mapping[str, Any]) -> None:
@@ -104,15 +68,7 @@ def build_params(args: argparse.Namespace, body: dict[str, Any]) -> RecorderPara
     return from_mapping(RecorderParams, body, f"{args.config or 'command line'}: recorder")
 
 
-def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM (call from the main thread)."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
-
-
 def run(args: argparse.Namespace) -> int:
-    bus, body = load_config(args, "recorder")
+    bus, body = load_service_config(args, "recorder")
     params = build_params(args, body)
     return run_recorder(params, bus, args.name or "recorder", stop_on_signals())

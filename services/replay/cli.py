@@ -13,18 +13,13 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from collections.abc import Mapping
 from typing import Any
 
-from raspectloc_common import keys
-from raspectloc_common.bus import BusConfig
-from raspectloc_common.config import from_mapping, load_yaml
+from raspectloc_common.config import from_mapping
 from raspectloc_common.errors import ConfigError
+from services._service_cli import add_bus_arguments, load_service_config, stop_on_signals
 from services.replay.service import ReplayParams, run_replay
-
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 _FLAGS = {
     "rate": "rate",
@@ -41,7 +36,7 @@ _FLAGS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", help="recording IN.mcap")
-    add_bus_arguments(parser)
+    add_bus_arguments(parser, "replay", config_required=False)
     parser.add_argument("--rate", type=float, help="speed factor (1; 0 = as fast as possible)")
     parser.add_argument("--loop", action="store_true", default=None, help="repeat until stopped")
     parser.add_argument("--start-offset", type=float, metavar="S", help="skip the first S s")
@@ -59,50 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # other); a shared services helper module would hold them once.
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="YAML with 'bus:' and a 'replay:' section")
-    parser.add_argument("--name", default=None, help="service name for the health token")
-    parser.add_argument("--root", help=f"key root (default {keys.root_for()})")
-    parser.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help=f"router (default {DEFAULT_CONNECT})"
-    )
-
-
-def load_config(args: argparse.Namespace, section: str) -> tuple[BusConfig, dict[str, Any]]:
-    """Bus config and the raw service section from ``--config`` (if any) and the bus flags."""
-    bus: dict[str, Any] = {"mode": "client", "connect": [DEFAULT_CONNECT]}
-    body: dict[str, Any] = {}
-    if args.config:
-        doc = load_yaml(args.config) or {}
-        if not isinstance(doc, Mapping):
-            raise ConfigError(f"{args.config}: expected a mapping with 'bus' and '{section}'")
-        unknown = sorted(set(doc) - {"bus", section})
-        if unknown:
-            raise ConfigError(f"{args.config}: unknown section {unknown[0]!r}")
-        bus.update(doc.get("bus") or {})
-        body = dict(doc.get(section) or {})
-    if args.root:
-        bus["root"] = args.root
-    if args.connect:
-        bus["connect"] = args.connect
-    return from_mapping(BusConfig, bus, f"{args.config or 'command line'}: bus"), body
-
-
-def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM (call from the main thread)."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
-
-
 def validate_config(section: Mapping[str, Any]) -> None:
     """Check a deployment's ``replay`` section early (the supervisor calls this)."""
     from_mapping(ReplayParams, section, "replay")
 
 
 def run(args: argparse.Namespace) -> int:
-    bus, body = load_config(args, "replay")
+    bus, body = load_service_config(args, "replay")
     if args.input:
         body["input"] = args.input
     for flag, name in _FLAGS.items():
