@@ -31,9 +31,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
     "localise": (
         "services.tools.localise_cli",
-        "run the localiser offline over a simulated scenario",
+        "run the localiser offline over a simulated scenario or a recording",
     ),
-    "probe": ("services.probe.cli", "the Raman probe service (sim driver), publishes probe scans"),
+    "probe": ("services.probe.cli", "the Raman probe service (sim or serial driver), publishes probe scans"),
     "probe-emulator": (
         "services.probe.emulator_cli",
         "an emulated serial Raman head on a pseudo-terminal (for the serial driver)",

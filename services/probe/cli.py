@@ -13,7 +13,7 @@ map, route, preset and seed):
     connect: [tcp/127.0.0.1:7447]
     root: rsl/robot
   probe:
-    driver: sim                  # drivers: sim
+    driver: sim                  # drivers: sim, serial
     publish: per_rotation        # or per_reading (one message per reading)
     block: true                  # wait on congestion instead of dropping a scan
     sim:
@@ -27,6 +27,20 @@ map, route, preset and seed):
       with_ranges: false
       max_integration_time_s: 10.0   # limits of srv/probe/config
       max_laser_power_mw: 500.0
+
+A real instrument over a serial line (protocol: services/probe/PROTOCOL.md; try it with
+`raspectloc probe-emulator --pty`, which prints the device path):
+
+  probe:
+    driver: serial
+    serial:
+      port: /dev/ttyACM0         # or a pyserial URL
+      baudrate: 921600
+      readings_per_scan: 8       # readings (head bearings) grouped into one ProbeScan
+      integration_time_s: 0.01
+      laser_power_mw: 100.0
+      arm_laser_at_start: false  # the laser is only ever enabled on an explicit request
+      axis_map: maps/hotel       # resample spectra onto this map's axis
 
 Keys (under the root): publishes probe/scan (ProbeScan); subscribes sim/clock (Clock, sim
 driver: scan i is published once the clock reaches its last reading's stamp); serves
