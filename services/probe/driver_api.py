@@ -78,6 +78,12 @@ class ProbeDriver(Protocol):
         """True when no more readings will come (end of a simulated route)."""
         ...
 
+    @property
+    def up(self) -> bool:
+        """Whether the instrument is connected and answering; the service's health token
+        follows it."""
+        ...
+
     def close(self) -> None:
         """Release the instrument; ``read`` returns None afterwards."""
         ...

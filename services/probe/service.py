@@ -11,9 +11,10 @@ from typing import Any, Literal
 from raspectloc_common import keys
 from raspectloc_common.bus import Bus, BusConfig, open_session
 from raspectloc_common.config import from_mapping
-from raspectloc_common.errors import ConfigError
+from raspectloc_common.errors import ConfigError, DriverError
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
+    ERR_UNAVAILABLE,
     Clock,
     ErrorReply,
     Header,
@@ -83,6 +84,8 @@ def config_handler(driver: ProbeDriver):
             settings = driver.configure(request.integration_time_s, request.laser_power_mw)
         except ValueError as err:
             return ErrorReply(code=ERR_BAD_REQUEST, message=str(err))
+        except DriverError as err:  # the instrument timed out or went away
+            return ErrorReply(code=ERR_UNAVAILABLE, message=str(err))
         return ProbeConfigReply(
             probe_id=driver.probe_id,
             integration_time_s=settings.integration_time_s,
@@ -109,7 +112,7 @@ def main(
             return 0
         with open_session(bus_config) as bus:
             _declare(bus, spec.uses_sim_clock, clock, driver, name)
-            _loop(bus, driver, params, stop)
+            _loop(bus, driver, params, stop, _Health(bus, name))
     finally:
         clock.close()
         driver.close()
@@ -121,15 +124,39 @@ def _declare(bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, n
     if uses_clock:
         bus.subscribe(keys.SIM_CLOCK, Clock, lambda msg: clock.advance(msg.sim_time_ns))
     bus.queryable(keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver))
-    bus.liveliness_token(name)
     log.info("ready: %s publishing on %s", driver.probe_id, bus.key(keys.PROBE_SCAN))
 
 
-def _loop(bus: Bus, driver: ProbeDriver, params: ProbeServiceParams, stop: threading.Event) -> None:
+class _Health:
+    """The service's health token, declared while the instrument is up and withdrawn while it
+    is down (unplugged, stalled), so the supervisor and the localiser see the outage."""
+
+    def __init__(self, bus: Bus, name: str) -> None:
+        self._bus, self._name = bus, name
+        self._token = None
+
+    def update(self, up: bool) -> None:
+        if up and self._token is None:
+            self._token = self._bus.liveliness_token(self._name)
+            log.info("instrument up: health token %s declared", self._name)
+        elif not up and self._token is not None:
+            self._token.close()
+            self._token = None
+            log.warning("instrument down: health token %s withdrawn until it is back", self._name)
+
+
+def _loop(
+    bus: Bus,
+    driver: ProbeDriver,
+    params: ProbeServiceParams,
+    stop: threading.Event,
+    health: _Health,
+) -> None:
     per_reading = params.publish == "per_reading"
     said_done = False
     published = 0
     while not stop.is_set():
+        health.update(driver.up)
         chunk = driver.read(_POLL_S)
         if chunk is None:
             if driver.finished and not said_done:

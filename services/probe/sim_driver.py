@@ -105,6 +105,10 @@ class SimProbeDriver:
     def finished(self) -> bool:
         return self._next[0] >= self._stamps_ns.shape[0]
 
+    @property
+    def up(self) -> bool:
+        return True  # a simulation never goes away
+
     def settings(self) -> ProbeSettings:
         with self._lock:
             return self._settings
