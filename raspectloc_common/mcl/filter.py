@@ -113,6 +113,26 @@ class MaterialMcl:
         self.counters: Counter[str] = Counter()
         self.timing: Counter[str] = Counter()
 
+    def warm_up(self) -> None:
+        """Run every compiled kernel this configuration uses once, on a throwaway scan.
+
+        numba compiles a kernel on its first call (seconds on a fresh machine, then cached on
+        disk); a service calls this before it declares itself ready, so the first real scan
+        is not late. The particles, weights and odometry are left as they were.
+        """
+        library = self.preprocessor.apply(self.map.spectra[:1])
+        if self.params.uses_material:
+            self.similarity.likelihood(library, validate=False)
+        cell = self.map.cell_to_world(self._free_cells[:1])[0]
+        poses = np.array([[cell[0], cell[1], 0.0], [cell[0], cell[1], 1.0]])
+        m = self.similarity.m
+        for offsets in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
+            obs = Observation(
+                offsets=offsets, bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
+                has_spectrum=np.array([True, False]), material_likelihood=np.full((2, m), 0.5),
+            )  # fmt: skip
+            self._log_likelihood(poses, obs)
+
     # -- initialisation -------------------------------------------------------------------
     def initialise_gaussian(self, mean: np.ndarray, sigma: np.ndarray) -> None:
         """Particles ~ N(mean, diag(sigma^2)); mean (3,) [m, m, rad], sigma (3,)."""

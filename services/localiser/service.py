@@ -107,6 +107,9 @@ class LocaliserService:
     # -- lifecycle ------------------------------------------------------------------------
     def run(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
         """Open the bus, declare everything, announce health, serve until ``stop`` is set."""
+        started = time.perf_counter()
+        self.engine.warm_up()  # compile the numba kernels now, not on the first scan
+        log.info("engine warmed up in %.1f s", time.perf_counter() - started)
         with open_session(self.config.bus) as bus:
             self._declare(bus)
             self._initialise_from_config()

@@ -183,3 +183,17 @@ def test_compiled_and_numpy_paths_agree(room, monkeypatch, overrides):
     monkeypatch.setattr(sensors, "_compiled", False)
     plain, _, _ = _run(room, params, seed=5)
     np.testing.assert_allclose(plain.poses, compiled.poses, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "overrides", [{}, {"eps_range": 0.5, "eps_material": 0.5, "material_model": "likelihood_field"}]
+)
+def test_warm_up_leaves_the_filter_as_it_was(room, overrides):
+    pre = Preprocessor(PreprocessingParams(), room.axis)
+    mcl = MaterialMcl(room, replace(PARAMS, **overrides), pre, 0)
+    mcl.initialise_gaussian(np.array([4.0, 3.0, 0.0]), np.array([0.5, 0.5, 0.5]))
+    poses, weights, state = mcl.poses.copy(), mcl.log_weights.copy(), mcl.rng.bit_generator.state
+    mcl.warm_up()
+    np.testing.assert_array_equal(mcl.poses, poses)
+    np.testing.assert_array_equal(mcl.log_weights, weights)
+    assert mcl.rng.bit_generator.state == state and mcl.counters["updates"] == 0
