@@ -94,7 +94,9 @@ class MaterialMcl:
         self.preprocessor = preprocessor
         self.rng = np.random.default_rng(seed)
         self.motion = OdometryMotionModel(params.motion)
-        library = preprocessor.apply(grid_map.spectra)
+        # A writable copy: numba compiles read-only and writable arrays separately, and every
+        # observation later is writable, so this keeps it to one compilation.
+        library = preprocessor.apply(np.array(grid_map.spectra))
         self.similarity = Similarity(params.function, library, grid_map.axis, params.similarity)
         self.cache = PanoramaCache(grid_map, params.panorama_bins, params.max_range)
         self.range_model = self._range_model() if params.uses_range else None
@@ -120,7 +122,7 @@ class MaterialMcl:
         disk); a service calls this before it declares itself ready, so the first real scan
         is not late. The particles, weights and odometry are left as they were.
         """
-        library = self.preprocessor.apply(self.map.spectra[:1])
+        library = self.preprocessor.apply(np.array(self.map.spectra[:1]))  # writable, as scans are
         if self.params.uses_material:
             self.similarity.likelihood(library, validate=False)
         cell = self.map.cell_to_world(self._free_cells[:1])[0]
