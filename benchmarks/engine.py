@@ -46,7 +46,6 @@ TARGET_ANY_FUNCTION = 0.08
 
 
 def run_one(job: tuple[str, str, int, str, int]) -> dict:
-    from raspectloc_common.cvssp import import_cvssp
     from raspectloc_common.experiment import InitialPose, filter_params_for, run_scenario
     from raspectloc_common.material_map import MaterialMap
     from raspectloc_common.sim.presets import load_preset
@@ -65,7 +64,6 @@ def run_one(job: tuple[str, str, int, str, int]) -> dict:
     build = time.perf_counter() - t0
     result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((2.0, 2.0, 2.0)),
                           scenario_build_s=build)  # fmt: skip
-    del import_cvssp
     r = result.report
     return {
         "config": config, "tour": tour, "seed": seed,
