@@ -78,7 +78,9 @@ class PanoramaCache:
         need = inside.copy()
         need[inside] = self._slot[row, col] == -1
         if need.any():
-            self._fill(np.unique(cells[need], axis=0))
+            # Unique cells by linear index: np.unique(axis=0) on (K, 2) rows was 2/3 of an update.
+            linear = np.unique(cells[need, 1] * self.map.width + cells[need, 0])
+            self._fill(np.column_stack([linear % self.map.width, linear // self.map.width]))
             slot[inside] = self._slot[row, col]
         slot[slot < 0] = -1
         return slot.reshape(xy.shape[:-1])
