@@ -15,21 +15,12 @@ from raspectloc_common import recording as rec
 from services.recorder.service import RecorderParams
 from tests.services.recorder.helpers import (
     client,
-    new_network,
     odom,
-    router,
     scan,
     start,
     stop,
     wait_for,
 )
-
-
-@pytest.fixture
-def net():
-    endpoint, root = new_network()
-    with router(endpoint, root) as hub:
-        yield endpoint, root, hub
 
 
 def recorder(net, *args):

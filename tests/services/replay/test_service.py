@@ -14,21 +14,12 @@ from raspectloc_common.bus import QueryError
 from services.replay.service import ReplayParams, remap_topic
 from tests.services.recorder.helpers import (
     client,
-    new_network,
     odom,
-    router,
     scan,
     start,
     stop,
     wait_for,
 )
-
-
-@pytest.fixture
-def net():
-    endpoint, root = new_network()
-    with router(endpoint, root) as hub:
-        yield endpoint, root, hub
 
 
 def up(net, command, *args, name):
