@@ -69,6 +69,31 @@ def load_service_config(args: argparse.Namespace, section: str) -> tuple[BusConf
     return from_mapping(BusConfig, bus, f"{where}: bus"), body
 
 
+def parse_backend_section(
+    section: Mapping[str, Any] | None,
+    where: str,
+    params_cls: type,
+    backends: Mapping[str, Any],
+    field: str,
+) -> tuple[Any, Any]:
+    """A service section whose ``field`` names a backend (a probe driver, an odometry source)
+    from ``backends`` (name -> spec with ``.params``), with that backend's settings in a
+    sub-section of the same name: (service params, backend params), strictly checked."""
+    if not isinstance(section, Mapping | None):
+        raise ConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
+    data = dict(section or {})
+    sub_sections = {name: data.pop(name) for name in backends if name in data}
+    params = from_mapping(params_cls, data, where)
+    chosen = getattr(params, field)
+    for name in sub_sections:
+        if name != chosen:
+            raise ConfigError(f"{where}.{name}: given, but the {field} is {chosen!r}")
+    backend_params = from_mapping(
+        backends[chosen].params, sub_sections.get(chosen), f"{where}.{chosen}"
+    )
+    return params, backend_params
+
+
 def stop_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM (call from the main thread)."""
     stop = threading.Event()

@@ -33,7 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "services.tools.localise_cli",
         "run the localiser offline over a simulated scenario or a recording",
     ),
-    "probe": ("services.probe.cli", "the Raman probe service (sim or serial driver), publishes probe scans"),
+    "probe": (
+        "services.probe.cli",
+        "the Raman probe service (sim or serial driver), publishes probe scans",
+    ),
     "probe-emulator": (
         "services.probe.emulator_cli",
         "an emulated serial Raman head on a pseudo-terminal (for the serial driver)",

@@ -10,8 +10,7 @@ from typing import Any
 
 from raspectloc_common import keys
 from raspectloc_common.bus import BusConfig, open_session
-from raspectloc_common.config import from_mapping
-from raspectloc_common.errors import ConfigError
+from services._service_cli import parse_backend_section
 from services.odometry.sources import SOURCES
 
 log = logging.getLogger(__name__)
@@ -35,19 +34,7 @@ def parse_section(
     section: Mapping[str, Any] | None, where: str
 ) -> tuple[OdometryServiceParams, Any]:
     """The service params and the chosen source's params from the ``odometry:`` mapping."""
-    if not isinstance(section, Mapping | None):
-        raise ConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
-    data = dict(section or {})
-    source_sections = {name: data.pop(name) for name in SOURCES if name in data}
-    params = from_mapping(OdometryServiceParams, data, where)
-    for name in source_sections:
-        if name != params.source:
-            raise ConfigError(f"{where}.{name}: given, but the source is {params.source!r}")
-    spec = SOURCES[params.source]
-    source_params = from_mapping(
-        spec.params, source_sections.get(params.source), f"{where}.{params.source}"
-    )
-    return params, source_params
+    return parse_backend_section(section, where, OdometryServiceParams, SOURCES, "source")
 
 
 def main(

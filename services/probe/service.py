@@ -10,8 +10,7 @@ from typing import Any, Literal
 
 from raspectloc_common import keys
 from raspectloc_common.bus import Bus, BusConfig, open_session
-from raspectloc_common.config import from_mapping
-from raspectloc_common.errors import ConfigError, DriverError
+from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
     ERR_UNAVAILABLE,
@@ -22,6 +21,7 @@ from raspectloc_common.messages import (
     ProbeConfigReply,
     ProbeConfigRequest,
 )
+from services._service_cli import parse_backend_section
 from services.probe.drivers import DRIVERS, DriverContext, ProbeDriver, ScanChunk, SimClock
 
 log = logging.getLogger(__name__)
@@ -49,19 +49,7 @@ class ProbeServiceParams:
 
 def parse_section(section: Mapping[str, Any] | None, where: str) -> tuple[ProbeServiceParams, Any]:
     """The service params and the chosen driver's params from the ``probe:`` mapping."""
-    if not isinstance(section, Mapping | None):
-        raise ConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
-    data = dict(section or {})
-    driver_sections = {name: data.pop(name) for name in DRIVERS if name in data}
-    params = from_mapping(ProbeServiceParams, data, where)
-    for name in driver_sections:
-        if name != params.driver:
-            raise ConfigError(f"{where}.{name}: given, but the driver is {params.driver!r}")
-    spec = DRIVERS[params.driver]
-    driver_params = from_mapping(
-        spec.params, driver_sections.get(params.driver), f"{where}.{params.driver}"
-    )
-    return params, driver_params
+    return parse_backend_section(section, where, ProbeServiceParams, DRIVERS, "driver")
 
 
 def numbered(chunk: ScanChunk, per_reading: bool) -> Message:
