@@ -147,7 +147,7 @@ class BaselineParams:
     # Default modpoly order 5 (chosen before the kernels: 22 ms then for 361 x 512, asls 131,
     # airpls 127): residual at the shot-noise floor; order 3 left broad residue that broke
     # Wasserstein matching (benchmarks/reports/2026-12-14-similarity.md).
-    method: BaselineMethod = "modpoly"
+    method: BaselineMethod = "modpoly"  # modpoly, asls, airpls, snip (pybaselines) or none
     poly_order: int = 5  # modpoly: polynomial order (Lieber & Mahadevan-Jansen 2003)
     lam: float = 1e5  # asls/airpls: Whittaker smoothing lambda (Eilers 2003), index-based
     p: float = 0.01  # asls: asymmetry weight for points above the baseline
@@ -195,7 +195,7 @@ class DespikeParams:
     missed. Spike points become the mean of the non-spike points within ``window`` bins.
     """
 
-    enabled: bool = True
+    enabled: bool = True  # Whitaker-Hayes despiking on or off
     threshold: float = 8.0  # modified z-score limit on first differences
     window: int = 3  # half width [bins] of the replacement neighbourhood
     max_width: int = 3  # widest spike [bins]; cosmic rays hit 1-3 detector columns (the sim presets make 1-3)
@@ -232,12 +232,12 @@ class PreprocessingParams:
     """The preprocessing pipeline; YAML maps onto it with ``config.from_mapping``."""
 
     resample: ResampleParams | None = None  # None: keep the input axis
-    despike: DespikeParams = field(default_factory=DespikeParams)
-    baseline: BaselineParams = field(default_factory=BaselineParams)
+    despike: DespikeParams = field(default_factory=DespikeParams)  # cosmic-ray removal
+    baseline: BaselineParams = field(default_factory=BaselineParams)  # fluorescence removal
     # Set values < 0 to 0 after baseline removal (and those within rounding of 0: below 1e-10
     # of the row's largest |value|, so a flat or saturated row becomes all zero).
-    clip_negative: bool = True
-    normalise: Normalisation = "sum"
+    clip_negative: bool = True  # negatives (and rounding noise) after the baseline become 0
+    normalise: Normalisation = "sum"  # none, sum, max or vector (unit length)
 
     def __post_init__(self) -> None:
         if self.normalise not in ("none", "sum", "max", "vector"):

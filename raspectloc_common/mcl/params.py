@@ -48,23 +48,31 @@ class FilterParams:
     Neighbouring bearings see the same wall, so 361 readings carry far less than 361 times the
     information of one; 36 was best of those tried (benchmarks/reports/2026-12-14-engine.md)."""
     range_model: Literal["likelihood_field", "beam"] = "likelihood_field"
+    """Range sensor model (nav2: laser_model_type)."""
     material_model: Literal["beam", "likelihood_field"] = "beam"
+    """Material sensor model: ray-cast beam, or the likelihood field (needs ranges)."""
     function: str = "modl2"
     """Spectral similarity function: sam, kl, wasserstein, modl2 or slk."""
     similarity: SimilarityParams = field(default_factory=SimilarityParams)
+    """Constants of the similarity functions (the original's K values by default)."""
     max_range: float = 12.0
     """The probe's range [m] (nav2: laser_max_range)."""
     panorama_bins: int = 360
     """Bearing bins of the per-cell panoramas used for ray casting."""
     motion: OdometryMotionModelParams = field(default_factory=OdometryMotionModelParams)
+    """Odometry motion model noise, alpha1..alpha4."""
     range_likelihood_field: RangeLikelihoodFieldModelParams = field(
         default_factory=RangeLikelihoodFieldModelParams
     )
+    """Settings of the range likelihood field model."""
     range_beam: RangeBeamModelParams = field(default_factory=RangeBeamModelParams)
+    """Settings of the range beam model."""
     material_beam: MaterialBeamModelParams = field(default_factory=MaterialBeamModelParams)
+    """Settings of the material beam model."""
     material_likelihood_field: MaterialLikelihoodFieldModelParams = field(
         default_factory=MaterialLikelihoodFieldModelParams
     )
+    """Settings of the material likelihood field model."""
     odometry_buffer_s: float = 30.0
     """How much odometry history is kept to place readings by their stamps [s]."""
     recovery_sigma: tuple[float, float, float] = (1.0, 1.0, 3.14)

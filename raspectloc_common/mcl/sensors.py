@@ -146,9 +146,13 @@ class RangeBeamModelParams:
     """Range beam model (nav2_amcl names)."""
 
     z_hit: float = 0.8
+    """Weight of the Gaussian about the ray-cast range."""
     z_short: float = 0.05
+    """Weight of the exponential short-reading term (unmapped obstacles)."""
     z_max: float = 0.05
+    """Weight of max-range readings."""
     z_rand: float = 0.1
+    """Weight of the uniform random-reading term."""
     sigma_hit: float = 0.05
     """Std of the range about the ray-cast range [m]."""
     lambda_short: float = 0.1
@@ -252,7 +256,9 @@ class MaterialLikelihoodFieldModelParams:
     """Material likelihood field (paper Eq. 13): needs measured ranges."""
 
     z_hit: float = 0.9
+    """Weight of the spectral-likelihood-weighted material fields at the end point."""
     z_rand: float = 0.1
+    """Weight of the constant random-reading term."""
     sigma_hit: float = 0.05
     """Std of the end point's distance to the nearest cell of a material [m]."""
 
