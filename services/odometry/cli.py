@@ -31,6 +31,7 @@ Example 1, the simulated robot (the probe sim must get the same map, route, pres
       start_delay_s: 1.0         # wall time between ready and the first tick
       wait_for: []               # services whose health tokens must be up first
       end_hold_s: 0.5            # stay up this long after the final clock
+      time_base: sim             # or wall: stamps in host time (for the serial probe; speed 1)
 
 Example 2, replaying a TUM file as odometry:
 

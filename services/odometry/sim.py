@@ -76,6 +76,10 @@ class SimSourceParams:
     """How long to wait for each of ``wait_for`` [s]."""
     end_hold_s: float = 0.5
     """Wall time to stay up after the final clock [s] (the last messages drain)."""
+    time_base: str = "sim"
+    """"sim": stamps in simulation time (from the route's start); "wall": shifted to host time
+    (Unix ns) at the first tick, for probes that stamp in host time (the serial driver).
+    "wall" needs speed 1 and no lock-step."""
 
     def __post_init__(self) -> None:
         if self.route is None:
@@ -92,6 +96,12 @@ class SimSourceParams:
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         for i, service in enumerate(self.wait_for):
             keys.validate_chunk(service, f"wait_for[{i}]")
+        if self.time_base not in ("sim", "wall"):
+            raise ValueError(f"time_base: {self.time_base!r} is not 'sim' or 'wall'")
+        if self.time_base == "wall" and (self.speed != 1.0 or self.lockstep):
+            raise ValueError(
+                "time_base 'wall' needs speed 1.0 and lockstep false (host time runs at 1)"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +182,7 @@ class SimSource:
         self.plan = plan(sc.odometry.stamps, sc.truth.stamps, sc.schedule.stamps.max(axis=1))
         self.progress = Progress(params.lockstep_service)
         self._clock_seq = 0
+        self._offset_ns = 0  # added to every published stamp (time_base "wall")
 
     def declare(self, bus: Bus) -> None:
         if self.params.lockstep:
@@ -190,6 +201,8 @@ class SimSource:
                  p.ticks.size, p.scan_end_ns.size, (p.ticks[-1] - p.ticks[0]) * 1e-9,
                  prm.speed, " (lock-step)" if prm.lockstep else "")  # fmt: skip
         anchor = (time.monotonic(), int(p.ticks[0]))
+        if prm.time_base == "wall":
+            self._offset_ns = time.time_ns() - int(p.ticks[0])
         sent_odom = sent_truth = 0
         for k, tick in enumerate(p.ticks.tolist()):
             if prm.lockstep and p.need_processed[k] > self.progress.processed:
@@ -228,19 +241,20 @@ class SimSource:
     def _truth(self, bus: Bus, lo: int, hi: int, block: bool) -> int:
         poses, stamps = self.scenario.truth.poses, self.plan.truth_ns
         for j in range(lo, hi):
-            header = Header(seq=j, stamp_ns=int(stamps[j]), frame="map")
+            header = Header(seq=j, stamp_ns=int(stamps[j]) + self._offset_ns, frame="map")
             bus.publish(keys.SIM_TRUTH, Truth(header=header, pose=Pose2D(*poses[j])), block=block)
         return max(lo, hi)
 
     def _odometry(self, bus: Bus, lo: int, hi: int, block: bool) -> int:
         poses, stamps = self.scenario.odometry.poses, self.plan.odom_ns
         for j in range(lo, hi):
-            header = Header(seq=j, stamp_ns=int(stamps[j]), frame="odom")
+            header = Header(seq=j, stamp_ns=int(stamps[j]) + self._offset_ns, frame="odom")
             bus.publish(keys.ODOM, Odometry(header=header, pose=Pose2D(*poses[j])), block=block)
         return max(lo, hi)
 
     def _clock(self, bus: Bus, tick: int, block: bool, repeat: bool = False) -> None:
         seq = self._clock_seq - 1 if repeat else self._clock_seq
+        tick += self._offset_ns
         header = Header(seq=seq, stamp_ns=tick, frame="")
         bus.publish(keys.SIM_CLOCK, Clock(header=header, sim_time_ns=tick), block=block)
         if not repeat:

@@ -125,3 +125,17 @@ def test_run_publishes_odometry_and_truth_before_each_clock_tick(tmp_path) -> No
             assert truth_ns[truth] <= t and (truth + 1 == truth_ns.size or truth_ns[truth + 1] > t)
     assert ticks == source.plan.ticks.tolist()
     assert odom + 1 == odom_ns.size and truth + 1 == truth_ns.size
+
+
+def test_wall_time_base_needs_real_time_pace():
+    import pytest
+
+    from raspectloc_common.sim.route import RouteParams
+    from services.odometry.sim import SimSourceParams
+
+    route = RouteParams(waypoints=((2.0, 7.5), (3.0, 7.5)))
+    assert SimSourceParams(route=route, time_base="wall").time_base == "wall"
+    with pytest.raises(ValueError, match="time_base 'wall' needs speed 1.0"):
+        SimSourceParams(route=route, time_base="wall", speed=2.0)
+    with pytest.raises(ValueError, match="time_base"):
+        SimSourceParams(route=route, time_base="gps")
