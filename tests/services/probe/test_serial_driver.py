@@ -302,3 +302,26 @@ def test_watchdog_with_a_silent_host(emulator):
         assert acks[-1].arg & sp.LaserBits.EMITTING
     finally:
         port.close()
+
+
+def test_clock_alignment_tracks_a_drifting_device_clock(tmp_path):
+    # 2,000 ppm: the device clock gains 2 ms per second (far more than a real oscillator), so
+    # after 3 s an offset estimated at connect time would be 6 ms off; the sliding window of
+    # round trips must keep it within 3 ms throughout.
+    emu = ProbeEmulator(
+        EmulatorParams(watchdog_ms=1000.0, clock_drift_ppm=2000.0), link=tmp_path / "drift"
+    ).start()
+    drv = SerialProbeDriver(
+        SerialProbeParams(port=emu.port, **FAST), DriverContext(SimClock(), False)
+    )
+    try:
+        assert drv.wait_up(5.0), drv.last_error
+        errors = []
+        for _ in range(3):
+            time.sleep(1.0)
+            true_offset = time.time_ns() - emu.device_time_us() * 1000
+            errors.append(abs(drv.clock.offset_ns - true_offset))
+        assert max(errors) < 3_000_000, errors  # [ns]
+    finally:
+        drv.close()
+        emu.stop()
