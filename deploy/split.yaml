@@ -3,7 +3,7 @@
 #   base$  raspectloc up deploy/split.yaml --host base
 #   robot$ raspectloc up deploy/split.yaml --host robot
 # The robot's router connects to the base's router; each service connects to its own host's
-# router. Replace 192.168.1.20 with the base's address (it must be reachable from the robot).
+# router. Replace base-station.local with the base's host name or address (reachable from the robot).
 deployment: split
 robot: turtle1                  # key root rsl/turtle1
 workdir: ..
@@ -16,7 +16,7 @@ hosts:
   robot:
     router:
       listen: [tcp/127.0.0.1:7447]        # only its own services connect here
-      connect: [tcp/192.168.1.20:7447]    # the base's router
+      connect: [tcp/base-station.local:7447]  # the base's router (edit)
     services: [probe, odometry]
 
 scenario:

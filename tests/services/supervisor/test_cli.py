@@ -48,6 +48,6 @@ def test_split_needs_a_known_host(tmp_path: Path, capsys) -> None:
         cli.run(args(split, host="moon"))
     assert cli.run(args(split, host="robot", dry_run=True)) == 0
     out = capsys.readouterr().out
-    assert "connect tcp/192.168.1.20:7447" in out and "localiser (localiser)" not in out
+    assert "connect tcp/base-station.local:7447" in out and "localiser (localiser)" not in out
     with pytest.raises(ConfigError, match="has no 'hosts:'"):
         cli.run(args(REPO / "deploy" / "sim.yaml", host="robot"))
