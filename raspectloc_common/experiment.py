@@ -78,26 +78,6 @@ def filter_params_for(preset: SimPreset, **overrides: Any) -> FilterParams:
         raise ConfigError(f"filter: {err}") from err
 
 
-def check_truth(truth: Trajectory, grid_map: MaterialMap, source: str) -> None:
-    """A truth the map cannot hold is an error naming the file and the first bad pose."""
-    if len(truth) < 2:
-        raise TrajectoryError(f"{source}: needs at least 2 poses, got {len(truth)}")
-    cells = grid_map.world_to_cell(truth.poses[:, :2])
-    inside = grid_map.in_bounds(cells)
-    if not inside.all():
-        i = int(np.argmin(inside))
-        raise TrajectoryError(
-            f"{source}: pose {i} (t={truth.stamps[i]:.3f}, x={truth.poses[i, 0]:.3f}, "
-            f"y={truth.poses[i, 1]:.3f}) lies outside the map"
-        )
-    free = grid_map.is_free_at(truth.poses[:, :2])
-    if free.mean() < 0.95:
-        raise TrajectoryError(
-            f"{source}: only {100 * free.mean():.1f} % of poses lie in free cells of the map "
-            "(expected at least 95 %): is it the right map or frame?"
-        )
-
-
 def run_scenario(
     scenario: Scenario,
     params: FilterParams,

@@ -31,7 +31,7 @@ from raspectloc_common import keys
 from raspectloc_common.bus import Bus
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import Clock, Diagnostics, Header, Odometry, Pose2D, Truth
-from raspectloc_common.sim.route import RouteParams
+from raspectloc_common.sim.spec import ScenarioSpec
 
 log = logging.getLogger(__name__)
 
@@ -47,19 +47,11 @@ def to_ns(seconds: Any) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class SimSourceParams:
-    """The ``sim`` source: the scenario (same values as the probe sim's), pacing, lock-step."""
+class SimSourceParams(ScenarioSpec):
+    """The ``sim`` source: the scenario (``ScenarioSpec``: map, route, preset, seed, with_ranges,
+    the same values as the probe sim's; with_ranges does not change the odometry), pacing,
+    lock-step."""
 
-    map: str = "maps/hotel"
-    """Material map folder (relative to the working directory)."""
-    route: RouteParams | None = None
-    """The truth route (required): ``tum: FILE`` or ``waypoints`` with ``speed_m_s``."""
-    preset: str = "paper"
-    """Simulation preset: a built-in name or a YAML file."""
-    seed: int = 0
-    """Seed of every random stream (the offline path's seed)."""
-    with_ranges: bool = False
-    """Accepted so both sims take the same values; odometry does not depend on it."""
     speed: float = 1.0
     """Simulation time per wall time (4.0 = four times real time)."""
     lockstep: bool = False
@@ -82,10 +74,7 @@ class SimSourceParams:
     "wall" needs speed 1 and no lock-step."""
 
     def __post_init__(self) -> None:
-        if self.route is None:
-            raise ValueError("route: required (tum: FILE, or waypoints: [[x, y], ...])")
-        if isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        super().__post_init__()
         for name in ("speed", "lockstep_timeout_s", "wait_for_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -165,18 +154,7 @@ class SimSource:
     """Plays a simulated scenario out on the bus (see the module docstring)."""
 
     def __init__(self, params: SimSourceParams) -> None:
-        from raspectloc_common.experiment import check_truth
-        from raspectloc_common.material_map import MaterialMap
-        from raspectloc_common.sim.presets import load_preset
-        from raspectloc_common.sim.route import load_route
-        from raspectloc_common.sim.scenario import Scenario
-
-        assert params.route is not None  # checked by SimSourceParams
-        grid_map = MaterialMap.load(params.map)
-        truth = load_route(params.route)
-        check_truth(truth, grid_map, params.route.tum or "route.waypoints")
-        preset = load_preset(params.preset)
-        self.scenario = Scenario.build(grid_map, truth, preset, params.seed, params.with_ranges)
+        self.scenario = params.build()
         self.params = params
         sc = self.scenario
         self.plan = plan(sc.odometry.stamps, sc.truth.stamps, sc.schedule.stamps.max(axis=1))

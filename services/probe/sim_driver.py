@@ -20,26 +20,17 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common.messages import Header, ProbeScan
-from raspectloc_common.sim.route import RouteParams
+from raspectloc_common.sim.spec import ScenarioSpec
 from services.probe.driver_api import DriverContext, ProbeSettings, ScanChunk, to_ns
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SimProbeParams:
-    """The ``sim`` driver: the scenario (same values as the odometry sim's) and the limits."""
+class SimProbeParams(ScenarioSpec):
+    """The ``sim`` driver: the scenario (``ScenarioSpec``: map, route, preset, seed, with_ranges,
+    the same values as the odometry sim's) and the limits of srv/probe/config."""
 
-    map: str = "maps/hotel"
-    """Material map folder (relative to the working directory)."""
-    route: RouteParams | None = None
-    """The truth route (required): ``tum: FILE`` or ``waypoints`` with ``speed_m_s``."""
-    preset: str = "paper"
-    """Simulation preset: a built-in name or a YAML file."""
-    seed: int = 0
-    """Seed of every random stream (the offline path's seed)."""
-    with_ranges: bool = False
-    """Readings carry simulated ranges."""
     max_integration_time_s: float = 10.0
     """Longest integration time srv/probe/config accepts [s]."""
     max_laser_power_mw: float = 500.0
@@ -48,10 +39,7 @@ class SimProbeParams:
     """Name in every scan; empty = 'sim:<preset name>'."""
 
     def __post_init__(self) -> None:
-        if self.route is None:
-            raise ValueError("route: required (tum: FILE, or waypoints: [[x, y], ...])")
-        if isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        super().__post_init__()
         for name in ("max_integration_time_s", "max_laser_power_mw"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -64,18 +52,11 @@ class SimProbeDriver:
     def __init__(self, params: SimProbeParams, context: DriverContext) -> None:
         # Imported here: the simulation pulls in the map and ray-casting code, which a real
         # probe's install does not need (scipy is used by them only when present).
-        from raspectloc_common.material_map import MaterialMap
-        from raspectloc_common.sim.presets import load_preset
-        from raspectloc_common.sim.route import load_route
         from raspectloc_common.sim.scenario import Scenario
 
         self._scenario_cls = Scenario
-        assert params.route is not None  # checked by SimProbeParams
-        preset = load_preset(params.preset)
-        self._base = Scenario.build(
-            MaterialMap.load(params.map), load_route(params.route), preset, params.seed,
-            params.with_ranges,
-        )  # fmt: skip
+        self._base = params.build()
+        preset = self._base.preset
         self._scenario = self._base
         self.params = params
         self.probe_id = params.probe_id or f"sim:{preset.name}"

@@ -102,12 +102,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from raspectloc_common.experiment import (
         InitialPose,
-        check_truth,
         filter_params_for,
         run_scenario,
     )
     from raspectloc_common.sim.presets import load_preset
     from raspectloc_common.sim.scenario import Scenario
+    from raspectloc_common.sim.spec import check_truth
     from raspectloc_common.trajectory import read_tum, write_tum
 
     if args.particles < 1:

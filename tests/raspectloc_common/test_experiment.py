@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from raspectloc_common.errors import ConfigError, TrajectoryError
-from raspectloc_common.experiment import InitialPose, check_truth, filter_params_for, run_scenario
+from raspectloc_common.experiment import InitialPose, filter_params_for, run_scenario
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.sim.presets import load_preset
 from raspectloc_common.sim.scenario import Scenario
+from raspectloc_common.sim.spec import check_truth
 from raspectloc_common.spectra import PreprocessingParams
 from raspectloc_common.trajectory import Trajectory, read_tum
 
