@@ -14,7 +14,8 @@ import numpy as np
 import yaml
 from PIL import Image
 
-from raspectloc_common.errors import MapError
+from raspectloc_common.config import load_yaml
+from raspectloc_common.errors import ConfigError, MapError
 from raspectloc_common.spectra import SpectralAxis
 
 log = logging.getLogger(__name__)
@@ -26,14 +27,11 @@ _WHITE = (255, 255, 255)
 
 
 def _read_yaml(path: Path) -> Any:
+    """``config.load_yaml``, with its error raised as a ``MapError`` (a map folder is at fault)."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise MapError(f"{path}: cannot read: {err.strerror or err}") from err
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise MapError(f"{path}: invalid YAML: {err}") from err
+        return load_yaml(path)
+    except ConfigError as err:
+        raise MapError(str(err)) from err
 
 
 def _number(path: Path, meta: dict, key: str, default: float | None = None) -> float:
