@@ -16,7 +16,6 @@ import argparse
 import datetime as dt
 import os
 import platform
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,36 +23,21 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from engine import _cpu, _version  # noqa: E402
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def run_once(particles: int, work: Path, speed: float) -> dict:
     from raspectloc_common.run_summary import summarise
+    from services.supervisor.local import local_sim_deployment, write_deployment
 
-    data = yaml.safe_load((REPO / "deploy" / "sim.yaml").read_text())
-    data["workdir"] = str(REPO)
-    data["robot"] = f"latency{particles}"
-    data["router"]["listen"] = [f"tcp/127.0.0.1:{_free_port()}"]
-    services = data["services"]
-    services.pop("viewer")
-    for name in ("probe", "odometry"):
-        services[name]["after"] = [a for a in services[name].get("after", []) if a != "viewer"]
-    services["odometry"]["config"]["sim"]["speed"] = speed
-    services["localiser"]["config"]["filter"] = {"particles": particles}
+    data, _ = local_sim_deployment(f"latency{particles}", viewer=False, speed=speed)
+    data["services"]["localiser"]["config"]["filter"] = {"particles": particles}
     run_dir = work / f"p{particles}"
     run_dir.mkdir(parents=True)
-    path = run_dir / "deployment.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    path = write_deployment(data, run_dir / "deployment.yaml")
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "services.cli", "up", str(path), "--log-dir", str(run_dir)],
                           cwd=REPO, capture_output=True, text=True)  # fmt: skip

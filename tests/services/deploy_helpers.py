@@ -11,15 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from services.supervisor.local import REPO, free_port  # noqa: F401 (re-exported for tests)
 
 
 class Supervisor:

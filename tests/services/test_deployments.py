@@ -20,7 +20,8 @@ import yaml
 from raspectloc_common import keys
 from raspectloc_common.bus import BusConfig, open_session
 from raspectloc_common.messages import PoseEstimate, Truth
-from tests.services.deploy_helpers import Supervisor, free_port
+from services.supervisor.local import local_sim_deployment
+from tests.services.deploy_helpers import Supervisor
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -28,21 +29,11 @@ REPO = Path(__file__).resolve().parents[2]
 def _deployment(
     tmp_path: Path, *, speed: float, lockstep: bool, route=None, initial=None, extra_loc=None
 ) -> tuple[Path, str, str]:
-    data = yaml.safe_load((REPO / "deploy" / "sim.yaml").read_text())
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     robot = f"t{os.getpid()}x{time.monotonic_ns() % 10**9}"
-    data["workdir"] = str(REPO)
-    data["robot"] = robot
-    data["router"]["listen"] = [endpoint]
+    data, endpoint = local_sim_deployment(robot, viewer=False, speed=speed)
     if route is not None:
         data["scenario"]["route"] = route
     services = data["services"]
-    services.pop("viewer")
-    services["probe"]["after"] = [a for a in services["probe"].get("after", []) if a != "viewer"]
-    services["odometry"]["after"] = [
-        a for a in services["odometry"].get("after", []) if a != "viewer"
-    ]
-    services["odometry"]["config"]["sim"]["speed"] = speed
     services["odometry"]["config"]["sim"]["lockstep"] = lockstep
     loc = services["localiser"]["config"]
     loc["lockstep"] = lockstep
