@@ -123,8 +123,7 @@ def run_scenario(
         if progress is not None:
             progress(i + 1, total)
         if not mcl.needs_update(t_end):
-            mcl.counters["scans"] += 1
-            mcl.counters["scans_gated"] += 1
+            mcl.skip_gated_scan()
             continue
         t1 = time.perf_counter()
         readings = scenario.scan(i)

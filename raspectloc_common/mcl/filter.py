@@ -186,6 +186,12 @@ class MaterialMcl:
             or abs(delta[2]) >= self.params.update_min_a
         )
 
+    def skip_gated_scan(self) -> None:
+        """Count a scan that the caller did not pass in because ``needs_update`` said no (the
+        offline runner then need not synthesise it); the same counters ``process_scan`` keeps."""
+        self.counters["scans"] += 1
+        self.counters["scans_gated"] += 1
+
     def process_scan(self, scan: Scan) -> UpdateResult | None:
         """Run one update with ``scan``; None when the gate or the odometry says skip."""
         if self.poses.shape[0] == 0:
