@@ -98,7 +98,7 @@ def test_sim_deployment_converges_survives_a_localiser_kill_and_cleans_up(tmp_pa
             assert _converged(poses, truth), "the restarted localiser lost the pose:\n" + "\n".join(
                 [str(p) for p in poses[-6:]] + sup.lines[-30:]
             )
-        assert sup.stop(timeout=90) == 0 or sup.proc.returncode == 0
+        assert sup.stop(timeout=90) == 0, "\n".join(sup.lines[-30:])
     finally:
         sup.stop()
     left = [p for p in sup.pids() if _alive(p)]
