@@ -28,3 +28,20 @@ def cvssp_dataset() -> Path:
     if not (path / "map" / "BA00_6.yaml").is_file():
         pytest.skip(f"CVSSP dataset not found at {path} (set RASPECTLOC_DATASET to its folder)")
     return path
+
+
+@pytest.fixture
+def reliability_figures(request):
+    """A dict a fault-injection test fills with its figures (what was injected, what survived,
+    what was lost). With ``RASPECTLOC_RELIABILITY_OUT`` set, the figures are appended to that
+    JSON-lines file when the test passes; ``benchmarks/reliability.py`` runs the fault tests that
+    way and writes the dated reliability report from them."""
+    figures: dict = {}
+    yield figures
+    out = os.environ.get("RASPECTLOC_RELIABILITY_OUT")
+    if out and figures:
+        import json
+
+        record = {"test": request.node.nodeid, "figures": figures}
+        with open(out, "a", encoding="utf-8") as f:
+            f.write(json.dumps(record, default=str) + "\n")

@@ -1,0 +1,1 @@
+"""``raspectloc bench``: reproducible benchmark reports (accuracy, global localisation, speed)."""
