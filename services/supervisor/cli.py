@@ -106,7 +106,10 @@ def plan_lines(dep: Deployment, hosts: list[str | None], run_dir: Path) -> list[
             cfg = run_dir / "config" / f"{spec.name}.yaml"
             lines.append("     $ " + " ".join(command_for(spec, cfg)))
             table = {"{run_dir}": str(run_dir), "{deployment_file}": str(dep.path.resolve())}
-            body = {"bus": dep.client_bus(host), spec.kind: substitute(spec.config, table)}
+            body = {
+                "bus": dep.client_bus(host, spec.name),
+                spec.kind: substitute(spec.config, table),
+            }
             text = yaml.safe_dump(body, sort_keys=False, default_flow_style=None).rstrip()
             lines += ["     | " + line for line in text.splitlines()]
     return lines

@@ -4,7 +4,9 @@ A deployment (``deploy/*.yaml``) says which services run, in which order, on whi
 which configuration, and how the supervisor restarts them. ``load_deployment`` checks the whole
 file before anything starts; every problem is a ``ConfigError`` ``FILE:LINE: key.path: what``.
 The schema is documented in ``deploy/README.md``; the shared ``scenario:`` values are merged
-into the services as ``SCENARIO_TARGETS`` says (a service's own value wins).
+into the services as ``SCENARIO_TARGETS`` says (a service's own value wins). An optional
+``security:`` section (deploy/secure.yaml) turns on mutual TLS on every link and Zenoh access
+control in every router: see ``Security``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from raspectloc_common import keys
 from raspectloc_common.bus import BusConfig
 from raspectloc_common.errors import ConfigError
 from services.supervisor._located import KeyPath, Located, load_located
+from services.supervisor.security import ACCESS_RIGHTS, Access, Security, TlsIdentity
 
 KINDS = ("probe", "odometry", "localiser", "viewer", "recorder", "replay")
 """Service kinds: each runs as ``raspectloc <kind> --config FILE --name NAME``."""
@@ -42,12 +45,14 @@ sets itself wins; ``shared: [keys]`` on a service replaces the list (``[]``: tak
 PATH_KEYS = ("map", "route")
 """Config keys holding paths: checked to exist (relative to ``workdir``) before starting."""
 
-_TOP = {"deployment", "root", "robot", "workdir", "router", "hosts", "scenario", "services"}
-_ROUTER = {"listen", "connect"}
+_TOP = {
+    "deployment", "root", "robot", "workdir", "router", "hosts", "scenario", "services", "security",
+}  # fmt: skip
+_ROUTER = {"listen", "connect", "identity"}
 _HOST = {"router", "services"}
 _SERVICE = {
     "kind", "config", "after", "restart", "exit_with", "health_timeout_s", "stop_timeout_s",
-    "command", "optional", "shared",
+    "command", "optional", "shared", "identity",
 }  # fmt: skip
 _RESTART = {"policy", "limit", "backoff_s", "backoff_max_s"}
 
@@ -83,6 +88,8 @@ class ServiceSpec:
     """Command replacing ``python -m services.cli <kind>`` ('{python}' = this interpreter)."""
     host: str | None = None
     optional: bool = False
+    identity: str | None = None
+    """TLS identity it connects with (secure deployments; default: its host router's)."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,8 @@ class Deployment:
     services: Mapping[str, ServiceSpec]
     skipped: tuple[str, ...] = ()
     """Optional services left out because their kind is not installed."""
+    security: Security | None = None
+    """TLS identities and access rules (``security:``); None = plain TCP, no access control."""
 
     @property
     def hosts(self) -> tuple[str, ...]:
@@ -107,14 +116,41 @@ class Deployment:
         """Services this host's supervisor starts, in start order."""
         return [s for s in self.services.values() if host is None or s.host == host]
 
-    def client_bus(self, host: str | None) -> dict[str, Any]:
-        """The ``bus:`` section a service on ``host`` gets: client of that host's router."""
+    def client_bus(self, host: str | None, service: str | None = None) -> dict[str, Any]:
+        """The ``bus:`` section a service on ``host`` gets: client of that host's router.
+
+        In a secure deployment it also holds the TLS settings of the service's identity
+        (``service`` given and with its own ``identity:``) or else of the host router's.
+        """
         router = self.routers[host]
-        return {
+        bus: dict[str, Any] = {
             "mode": "client",
             "connect": [_client_endpoint(router.listen[0])],
             "root": self.root,
         }
+        if self.security is not None:
+            spec = self.services.get(service) if service is not None else None
+            identity = (spec.identity if spec else None) or self.security.router_identity[host]
+            bus["options"] = {"transport/link/tls": self.security.tls(identity, router=False)}
+        return bus
+
+    def check_files(self, host: str | None) -> None:
+        """Raise ConfigError naming the file and field if a TLS file ``host`` needs is missing.
+
+        Run on the host before starting it: other hosts' keys need not (and should not) be
+        present, so load_deployment checks only the CA and the certificates.
+        """
+        if self.security is None:
+            return
+        used = {self.security.router_identity[host]}
+        used |= {s.identity for s in self.on_host(host) if s.identity}
+        for name in sorted(used):
+            ident = self.security.identities[name]
+            if not ident.key.is_file():
+                raise ConfigError(
+                    f"{self.path}: security.identities.{name}.key: {ident.key} not found "
+                    f"(host {host or '(this one)'} needs it; make it with raspectloc certs)"
+                )
 
 
 def _client_endpoint(listen: str) -> str:
@@ -204,9 +240,12 @@ class _Validator:
         routers, host_of = self.routers(top, set(raw))
         services = {n: _with_host(s, host_of.get(n)) for n, s in services.items()}
         order = self.order(services, set(skipped))
+        security = self.security(top, workdir, services)
+        if security is not None:
+            routers, security = self.secure_routers(top, routers, security, root, services)
         return Deployment(
             name, self.doc.path, root, workdir, routers, {n: services[n] for n in order},
-            tuple(skipped),
+            tuple(skipped), security,
         )  # fmt: skip
 
     def root(self, top: Mapping[str, Any]) -> str:
@@ -290,6 +329,8 @@ class _Validator:
             stop_timeout_s=self.number(at + ("stop_timeout_s",),
                                        body.get("stop_timeout_s", 5.0), 0.1),
             command=command, optional=optional,
+            identity=None if body.get("identity") is None
+            else self.chunk(at + ("identity",), body["identity"], "identity"),
         )  # fmt: skip
 
     def config(self, at: KeyPath, body: Mapping[str, Any], kind: str, scenario, workdir: Path):
@@ -433,6 +474,110 @@ class _Validator:
         for sname in names - set(host_of):
             raise self.err(("services", sname), "not assigned to any host under 'hosts:'")
         return routers, host_of
+
+    # ------------------------------------------------------------------ security
+
+    def security(self, top: Mapping[str, Any], workdir: Path, services) -> Security | None:
+        """The ``security:`` section checked (CA and certificates must exist), or None."""
+        if "security" not in top:
+            for name, spec in services.items():
+                if spec.identity is not None:
+                    raise self.err(("services", name, "identity"), "needs a 'security:' section")
+            return None
+        at: KeyPath = ("security",)
+        raw = self.mapping(at, top["security"], {"certs", "ca", "identities", "access"})
+        certs = self.file_path(at + ("certs",), raw.get("certs", "."), workdir)
+        ca = self.file_path(at + ("ca",), raw.get("ca", str(certs / "ca.pem")), workdir, True)
+        listed = raw.get("identities")
+        if isinstance(listed, list):
+            listed = {n: None for n in self.str_list(at + ("identities",), listed)}
+        listed = self.mapping(at + ("identities",), listed, None)
+        if not listed:
+            raise self.err(at + ("identities",), "no identities given (e.g. [robot, base])")
+        identities = {n: self.identity(at + ("identities", n), n, v, certs, workdir)
+                      for n, v in listed.items()}  # fmt: skip
+        access = {}
+        for name, body in self.mapping(at + ("access",), raw.get("access"), None).items():
+            if name not in identities:
+                raise self.err(at + ("access", name), f"{name!r} is not under identities")
+            body = self.mapping(at + ("access", name), body, set(ACCESS_RIGHTS))
+            access[name] = Access(**{
+                k: tuple(self.key_expr(at + ("access", name, k, i), e)
+                         for i, e in enumerate(self.str_list(at + ("access", name, k), v)))
+                for k, v in body.items()})  # fmt: skip
+        for name, spec in services.items():
+            if spec.identity is not None and spec.identity not in identities:
+                raise self.err(("services", name, "identity"),
+                               f"{spec.identity!r} is not under security.identities")  # fmt: skip
+        return Security(ca, identities, access)
+
+    def identity(self, at: KeyPath, name: Any, value: Any, certs: Path, workdir: Path):
+        self.chunk(at, name, "identity")
+        raw = self.mapping(at, value, {"certificate", "key"})
+        cert = raw.get("certificate", str(certs / f"{name}.pem"))
+        key = raw.get("key", str(certs / f"{name}-key.pem"))
+        return TlsIdentity(
+            name, self.file_path(at + ("certificate",), cert, workdir, True),
+            self.file_path(at + ("key",), key, workdir),  # checked on its own host only
+        )  # fmt: skip
+
+    def file_path(self, at: KeyPath, value: Any, workdir: Path, must_exist: bool = False) -> Path:
+        if not isinstance(value, str) or not value:
+            raise self.err(at, f"expected a path, got {value!r}")
+        path = (workdir / value).resolve()
+        if must_exist and not path.is_file():
+            raise self.err(at, f"{path} not found (relative to workdir {workdir}; make "
+                           "certificates with raspectloc certs)")  # fmt: skip
+        return path
+
+    def key_expr(self, at: KeyPath, value: str) -> str:
+        chunks = value.split("/")
+        if value.startswith("/") or not all(chunks) or any(c in value for c in "#?$ "):
+            raise self.err(at, f"{value!r} is not a key expression relative to the root")
+        return value
+
+    def secure_routers(self, top, routers, security: Security, root: str, services):
+        """Routers with TLS (tls/ endpoints only) and the access control of ``security``."""
+        from dataclasses import replace
+
+        ids: dict[str | None, str] = {}
+        for host, bus in routers.items():
+            at: KeyPath = ("router",) if host is None else ("hosts", host, "router")
+            body = top["router"] if host is None else top["hosts"][host]["router"]
+            name = body.get("identity")
+            if name not in security.identities:
+                why = "missing" if name is None else f"{name!r} is not under security.identities"
+                raise self.err(
+                    at + (("identity",) if name else ()),
+                    f"identity: {why} (a secure router needs its TLS identity)",
+                )
+            for field_name in ("listen", "connect"):
+                for i, ep in enumerate(getattr(bus, field_name)):
+                    if not ep.startswith("tls/"):
+                        raise self.err(
+                            at + (field_name, i),
+                            f"{ep!r}: a secure deployment "
+                            "uses tls/ endpoints only (plain tcp would bypass TLS)",
+                        )
+            ids[host] = name
+        services_of: dict[str, set[str]] = {}
+        carries: dict[str, set[str]] = {}
+        for spec in services.values():
+            ident = spec.identity or ids[spec.host]
+            services_of.setdefault(ident, set()).add(spec.name)
+            carries.setdefault(ids[spec.host], set()).add(ident)
+        security = replace(security, router_identity=ids, services_of=services_of,
+                           carries=carries)  # fmt: skip
+        out = {}
+        for host, bus in routers.items():
+            options = {**bus.options, "transport/link/tls": security.tls(ids[host], True),
+                       "access_control": security.acl(root)}  # fmt: skip
+            out[host] = replace(bus, options=options)
+            try:
+                out[host].zenoh_config()
+            except ConfigError as e:
+                raise self.err(("security",), str(e)) from None
+        return out, security
 
 
 def _with_host(spec: ServiceSpec, host: str | None) -> ServiceSpec:

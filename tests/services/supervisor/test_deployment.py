@@ -202,3 +202,137 @@ def test_shipped_deployments_validate(name: str, monkeypatch: pytest.MonkeyPatch
     for spec in dep.services.values():
         if "map" in spec.config:
             assert Path(spec.config["map"]) == REPO / "maps" / "hotel"
+
+
+# ---------------------------------------------------------------- security: TLS + access control
+
+SECURE = """
+deployment: t
+root: test/dep
+workdir: .
+security:
+  certs: certs
+  identities: [robot, base, viewer]
+  access:
+    robot: {publish: [probe/scan, odom], serve: [srv/probe/**]}
+    base: {publish: [loc/**], serve: [srv/loc/**]}
+    viewer: {call: [srv/loc/status]}
+hosts:
+  base:
+    router: {listen: [tls/0.0.0.0:7451], identity: base}
+    services: [loc, view]
+  robot:
+    router: {listen: [tls/127.0.0.1:7450], connect: [tls/10.0.0.2:7451], identity: robot}
+    services: [probe]
+services:
+  loc: {kind: localiser}
+  view: {kind: viewer, identity: viewer}
+  probe: {kind: probe}
+"""
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory) -> Path:
+    from services.tools.certs_cli import generate
+
+    folder = tmp_path_factory.mktemp("dep") / "certs"
+    generate(folder, ["robot", "base", "viewer"])
+    return folder
+
+
+def _secure(tmp_path: Path, certs: Path, text: str = SECURE) -> Path:
+    (tmp_path / "certs").symlink_to(certs)
+    return write(tmp_path, text)
+
+
+def test_secure_routers_and_clients_get_tls_and_access_control(tmp_path, certs) -> None:
+    dep = load_deployment(_secure(tmp_path, certs))
+    c = str(certs.resolve())
+    tls = dep.routers["robot"].options["transport/link/tls"]
+    assert tls["root_ca_certificate"] == f"{c}/ca.pem" and tls["enable_mtls"] is True
+    assert tls["listen_certificate"] == tls["connect_certificate"] == f"{c}/robot.pem"
+    assert tls["listen_private_key"] == f"{c}/robot-key.pem"
+    client = dep.client_bus("base")["options"]["transport/link/tls"]
+    assert client["connect_certificate"] == f"{c}/base.pem" and "listen_certificate" not in client
+    viewer = dep.client_bus("base", "view")["options"]["transport/link/tls"]
+    assert viewer["connect_certificate"] == f"{c}/viewer.pem"  # its own identity
+    acl = dep.routers["base"].options["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    policies = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
+    assert rules["robot/publish"]["key_exprs"] == ["test/dep/probe/scan", "test/dep/odom"]
+    assert rules["robot/publish"]["flows"] == ["ingress"]
+    assert rules["read"]["flows"] == ["egress"]
+    assert set(policies["viewer"]) == {"read", "subscribe", "viewer/call", "viewer/health"}
+    assert rules["viewer/health"]["key_exprs"] == ["test/dep/@health/view"]
+    # the base router relays its viewer service: the next router sees it as 'base'
+    assert {"base/publish", "base/serve", "viewer/call", "viewer/health"} <= set(policies["base"])
+    assert "robot/publish" not in policies["base"]
+    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]} == {
+        "robot": ["robot"], "base": ["base"], "viewer": ["viewer"],
+    }  # fmt: skip
+    dep.check_files("robot")
+
+
+def test_check_files_names_a_missing_key(tmp_path, certs) -> None:
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    for f in certs.iterdir():
+        if f.name != "robot-key.pem":
+            (mine / f.name).write_bytes(f.read_bytes())
+    dep = load_deployment(write(tmp_path, SECURE.replace("certs: certs", "certs: mine")))
+    dep.check_files("base")  # the base does not need the robot's key
+    with pytest.raises(ConfigError, match=r"security\.identities\.robot\.key: .*robot-key\.pem"):
+        dep.check_files("robot")
+
+
+SECURE_BAD = {
+    "missing CA": ("certs: certs", "certs: certs\n  ca: nope.pem", 6, r"security\.ca: .*nope\.pem not found"),
+    "missing certificate": (
+        "identities: [robot, base, viewer]",
+        "identities: {robot: {certificate: x.pem}, base: {}, viewer: {}}",
+        6, r"security\.identities\.robot\.certificate: .*x\.pem not found",
+    ),
+    "tcp endpoint": ("tls/127.0.0.1:7450", "tcp/127.0.0.1:7450", 16, r"hosts\.robot\.router\.listen\[0\]: .*tls/ endpoints only"),
+    "tcp connect": ("tls/10.0.0.2:7451", "tcp/10.0.0.2:7451", 16, r"router\.connect\[0\]: .*tls/"),
+    "router without identity": (", identity: base}", "}", 13, r"hosts\.base\.router: identity: missing"),
+    "unknown router identity": ("identity: base}", "identity: bsae}", 13, r"router\.identity: identity: 'bsae' is not"),
+    "unknown access identity": ("    viewer: {call", "    viewr: {call", 10, r"security\.access\.viewr: 'viewr' is not under identities"),
+    "unknown right": ("{call: [srv/loc/status]}", "{subscribe: [loc/**]}", 10, r"access\.viewer\.subscribe: unknown key"),
+    "bad key expression": ("publish: [loc/**]", "publish: [/loc]", 9, r"access\.base\.publish\[0\]: '/loc' is not a key expression"),
+    "unknown service identity": ("identity: viewer}", "identity: nobody}", 20, r"services\.view\.identity: 'nobody' is not"),
+    "no identities": ("identities: [robot, base, viewer]", "identities: []", 6, r"security\.identities: no identities"),
+    "unknown security key": ("certs: certs", "certs: certs\n  keys: x", 6, r"security\.keys: unknown key"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(SECURE_BAD))
+def test_bad_security_names_line_and_field(tmp_path, certs, case) -> None:
+    old, new, line, message = SECURE_BAD[case]
+    assert old in SECURE
+    path = _secure(tmp_path, certs, SECURE.replace(old, new))
+    with pytest.raises(ConfigError, match=message) as info:
+        load_deployment(path)
+    assert str(info.value).startswith(f"{path}:{line}:"), str(info.value)
+
+
+def test_identity_without_security_is_refused(tmp_path) -> None:
+    text = GOOD.replace("    kind: viewer", "    kind: viewer\n    identity: viewer")
+    with pytest.raises(ConfigError, match=r":10: services\.b\.identity: needs a 'security:'"):
+        load_deployment(write(tmp_path, text))
+
+
+def test_shipped_secure_deployment_validates(tmp_path, certs, monkeypatch) -> None:
+    import yaml
+
+    monkeypatch.setattr(dep_mod, "installed", lambda kind: True)
+    data = yaml.safe_load((REPO / "deploy" / "secure.yaml").read_text())
+    data["workdir"], data["security"]["certs"] = str(REPO), str(certs)
+    dep = load_deployment(write(tmp_path, yaml.safe_dump(data, sort_keys=False)))
+    assert dep.hosts == ("base", "robot", "viewer")
+    assert dep.security.router_identity == {"base": "base", "robot": "robot", "viewer": "viewer"}
+    acl = dep.routers["base"].options["access_control"]
+    policies = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
+    assert set(policies["viewer"]) == {"read", "subscribe", "viewer/call", "viewer/health"}
+    for host in dep.hosts:
+        dep.check_files(host)

@@ -1,0 +1,100 @@
+# deploy/split.yaml with mutual TLS and access control: every link (router <-> router and
+# service <-> router) is TLS where both sides show a certificate of the deployment's own CA,
+# and each router lets an identity (its certificate's common name) send only what it may.
+#   raspectloc certs --out certs --identity robot --identity base --identity viewer \
+#       --host base-station.local      # once, on a trusted machine; then copy to each host
+#                                      # ca.pem, <its identity>.pem and <its identity>-key.pem
+#   base$   raspectloc up deploy/secure.yaml --host base
+#   robot$  raspectloc up deploy/secure.yaml --host robot
+#   laptop$ raspectloc up deploy/secure.yaml --host viewer
+# Who may do what (deny by default; everybody listed under identities may subscribe/read):
+#   robot   publish scans and odometry, answer srv/probe/*
+#   base    publish poses (loc/*), answer and call srv/loc/*, call srv/probe/config (laser)
+#   viewer  only read: subscribe, call srv/loc/status
+# A certificate from another CA, or none, cannot connect; one of this CA with another name
+# connects but may do nothing. Replace base-station.local with the base's name or address
+# (it must be one of the --host names the certificates were made for).
+deployment: secure
+robot: turtle1                  # key root rsl/turtle1
+workdir: ..
+
+security:
+  certs: certs                  # folder (relative to workdir): ca.pem, <identity>.pem,
+                                # <identity>-key.pem as raspectloc certs writes them
+  identities: [robot, base, viewer]
+  access:                       # key expressions relative to the root
+    robot:
+      publish: [probe/scan, odom, sim/**]
+      serve: [srv/probe/**]
+    base:
+      publish: [loc/**]
+      serve: [srv/loc/**]
+      call: [srv/loc/**, srv/probe/config]   # the operator at the base station
+    viewer:
+      call: [srv/loc/status]
+
+hosts:
+  base:
+    router:
+      listen: [tls/0.0.0.0:7447]          # the robot's and the viewer's routers connect here
+      identity: base                      # router and (by default) its services use base.pem
+    services: [localiser, recorder]
+  robot:
+    router:
+      listen: [tls/127.0.0.1:7447]        # only its own services connect here
+      connect: [tls/base-station.local:7447]
+      identity: robot
+    services: [probe, odometry]
+  viewer:
+    router:
+      listen: [tls/127.0.0.1:7447]
+      connect: [tls/base-station.local:7447]
+      identity: viewer
+    services: [viewer]
+
+scenario:
+  map: maps/hotel
+  preset: paper
+  seed: 0
+  route:
+    waypoints: [[1.5, 7.5], [30.0, 7.5], [30.0, 5.0]]
+    speed_m_s: 0.5
+
+services:
+  # ---- host base
+  localiser:
+    kind: localiser
+    health_timeout_s: 60
+    config:
+      initial: {mode: saved, fallback: {mode: global}}
+      state_file: "{run_dir}/localiser-state.json"
+  recorder:
+    kind: recorder
+    optional: true
+    config:
+      output: "{run_dir}/recording.mcap"
+      deployment: "{deployment_file}"
+
+  # ---- host robot
+  probe:
+    kind: probe
+    after: [localiser]
+    health_timeout_s: 30
+    config:
+      driver: sim
+  odometry:
+    kind: odometry
+    after: [probe]
+    exit_with: true
+    config:
+      source: sim
+      sim:
+        speed: 2.0
+        start_delay_s: 1.0
+
+  # ---- host viewer (a laptop): reads only
+  viewer:
+    kind: viewer
+    after: [localiser]
+    config:
+      rrd: "{run_dir}/secure.rrd"

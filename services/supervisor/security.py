@@ -1,0 +1,112 @@
+"""Mutual TLS and Zenoh access control for a secure deployment (``security:``, deploy/secure.yaml).
+
+``Security`` holds the CA, the identities (certificate CN = identity name) and what each identity
+may send; it renders the ``transport/link/tls`` settings of a session and the ``access_control``
+of a router. The YAML is validated in ``deployment.py``; this module only maps the validated
+model onto Zenoh's configuration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from raspectloc_common import keys
+
+ACL_MESSAGES = (
+    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
+)  # fmt: skip
+"""Every message type Zenoh's access control filters."""
+_SUBSCRIBE = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+ACCESS_RIGHTS = {
+    "publish": ("put", "delete"),
+    "serve": ("declare_queryable", "reply"),
+    "call": ("query",),
+}
+"""Access entry field -> the ingress messages it allows on its keys."""
+
+
+@dataclass(frozen=True)
+class TlsIdentity:
+    """One TLS identity: certificate (CN = name) and private key, absolute paths."""
+
+    name: str
+    certificate: Path
+    key: Path
+
+
+@dataclass(frozen=True)
+class Access:
+    """What one identity may send into the network (key expressions relative to the root)."""
+
+    publish: tuple[str, ...] = ()
+    """Keys it may put / delete on."""
+    serve: tuple[str, ...] = ()
+    """Keys it may answer queries on (declare a queryable, reply)."""
+    call: tuple[str, ...] = ()
+    """Keys it may query."""
+
+
+@dataclass(frozen=True)
+class Security:
+    """The ``security:`` section: CA, identities, access rules, router identity per host."""
+
+    ca: Path
+    identities: Mapping[str, TlsIdentity]
+    access: Mapping[str, Access]
+    router_identity: Mapping[str | None, str] = field(default_factory=dict)
+    """Host -> the identity its router (and by default its services) uses."""
+    services_of: Mapping[str, set[str]] = field(default_factory=dict)
+    """Identity -> services connecting with it (their health tokens are its to declare)."""
+    carries: Mapping[str, set[str]] = field(default_factory=dict)
+    """Router identity -> identities of its host's services (it relays their traffic)."""
+
+    def tls(self, identity: str, router: bool) -> dict[str, Any]:
+        """Zenoh ``transport/link/tls`` settings for ``identity`` (mutual TLS both ways)."""
+        ident = self.identities[identity]
+        cert, key = str(ident.certificate), str(ident.key)
+        tls = {"root_ca_certificate": str(self.ca), "enable_mtls": True,
+               "connect_certificate": cert, "connect_private_key": key,
+               "verify_name_on_connect": True}  # fmt: skip
+        if router:
+            tls.update(listen_certificate=cert, listen_private_key=key)
+        return tls
+
+    def acl(self, root: str) -> dict[str, Any]:
+        """Zenoh ``access_control`` for a router: deny by default; known identities may read.
+
+        Each identity may send what its ``access`` entry allows, declare the health tokens of
+        the services using it, and, as a host's router identity, all that its host's services
+        may (the next router sees the relayed traffic as coming from that router).
+        """
+        everything = [keys.join(root, "**"), keys.join(root, keys.HEALTH + "/**")]
+        rules = [
+            _rule("read", ACL_MESSAGES, "egress", everything),
+            _rule("subscribe", _SUBSCRIBE, "ingress", everything),
+        ]
+        for name, access in self.access.items():
+            for what, messages in ACCESS_RIGHTS.items():
+                exprs = [keys.join(root, k) for k in getattr(access, what)]
+                if exprs:
+                    rules.append(_rule(f"{name}/{what}", messages, "ingress", exprs))
+        for name in self.identities:
+            services = sorted(self.services_of.get(name, set()))
+            if services:
+                health = [keys.join(root, f"{keys.HEALTH}/{s}") for s in services]
+                rules.append(_rule(f"{name}/health", ("liveliness_token",), "ingress", health))
+        policies = []
+        for name in self.identities:
+            carried = {name} | self.carries.get(name, set())
+            own = [r["id"] for r in rules[2:] if r["id"].partition("/")[0] in carried]
+            policies.append({"rules": ["read", "subscribe", *own], "subjects": [name]})
+        subjects = [{"id": n, "cert_common_names": [n]} for n in self.identities]
+        return {"enabled": True, "default_permission": "deny", "rules": rules,
+                "subjects": subjects, "policies": policies}  # fmt: skip
+
+
+def _rule(rid: str, messages: tuple[str, ...], flow: str, exprs: list[str]) -> dict[str, Any]:
+    return {"id": rid, "messages": list(messages), "flows": [flow], "permission": "allow",
+            "key_exprs": exprs}  # fmt: skip
