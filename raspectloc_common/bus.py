@@ -265,6 +265,29 @@ def _call_safely(fn: Callable[..., Any], errors: _RateLimitedLog, *args: Any) ->
     return True
 
 
+class Queryable(_Handle):
+    """A declared queryable with counters: served, rejected (request failed to decode: an
+    ErrorReply bad_request was sent), handler_errors (ErrorReply internal)."""
+
+    def __init__(self, bus: Bus, key: str) -> None:
+        super().__init__(bus, None, key)
+        self._lock = threading.Lock()
+        self._counts = {"served": 0, "rejected": 0, "handler_errors": 0}
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self._counts[name] += 1
+
+    def counters(self) -> dict[str, int]:
+        """Snapshot of the counters (for Diagnostics)."""
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def rejected(self) -> int:
+        return self.counters()["rejected"]
+
+
 class RingSubscription(Subscription[T]):
     """Drop-oldest buffer of decoded messages for sensor streams; ``dropped`` counts losses."""
 
@@ -512,27 +535,29 @@ class Bus:
 
     def queryable(
         self, key: str, request_type: type[T], handler: Callable[[T], Message]
-    ) -> _Handle:
+    ) -> Queryable:
         """Serve ``key``: decode each query as ``request_type``, reply ``handler(request)``.
 
         A request that fails to decode gets an ``ErrorReply(code="bad_request")``; a handler
         that raises gets ``ErrorReply(code="internal")`` (logged with its traceback). Error
         replies are sent as Zenoh error replies carrying the encoded ErrorReply. The handler
         runs on a Zenoh thread: keep it short (hand long work to the service's own thread).
+        The returned handle counts served, rejected and failed requests (``counters()``).
         """
         self._usable()
         full = self.key(key)
         rejects = _RateLimitedLog(f"rejected request on {full}")
+        handle = Queryable(self, full)
 
         def on_query(query: Any) -> None:
             try:
-                _answer(query, request_type, handler, rejects)
+                _answer(query, request_type, handler, rejects, handle._count)
             except Exception as err:  # e.g. the querier went away mid-reply
                 self._callback_log.event(f"queryable {full}: {type(err).__name__}: {err}")
             finally:
                 query.drop()
 
-        handle = _Handle(self, self._session.declare_queryable(full, on_query), full)
+        handle._entity = self._session.declare_queryable(full, on_query)
         self._track(handle)
         return handle
 
@@ -613,9 +638,15 @@ class Bus:
 
 
 def _answer(
-    query: Any, request_type: type[T], handler: Callable[[T], Message], rejects: _RateLimitedLog
+    query: Any,
+    request_type: type[T],
+    handler: Callable[[T], Message],
+    rejects: _RateLimitedLog,
+    count: Callable[[str], None],
 ) -> None:
-    """Decode one query, run the handler and send its (or an error) reply."""
+    """Decode one query, run the handler and send its (or an error) reply; ``count`` the
+    outcome (a ``Queryable`` counter name) before replying, so a caller that got the reply
+    sees it counted."""
     payload = query.payload
     encoding = str(query.encoding) if query.encoding is not None else ""
     try:
@@ -623,6 +654,7 @@ def _answer(
             raise CodecError(f"encoding: expected {request_type.ENCODING!r}, got {encoding!r}")
         request = decode_as(request_type, payload.to_bytes() if payload is not None else b"")
     except CodecError as err:
+        count("rejected")
         rejects.event(str(err))
         _reply_error(query, ERR_BAD_REQUEST, str(err))
         return
@@ -630,9 +662,11 @@ def _answer(
         reply = handler(request)
         data = encode(reply)  # CodecError if the handler returned a non-message
     except Exception as err:
+        count("handler_errors")
         log.exception("handler for %s failed", query.key_expr)
         _reply_error(query, ERR_INTERNAL, f"{type(err).__name__}: {err}")
         return
+    count("served")
     if isinstance(reply, ErrorReply):
         query.reply_err(data, encoding=zenoh.Encoding(reply.ENCODING))
     else:

@@ -12,12 +12,15 @@ multiplication 64 %).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
+from raspectloc_common.geometry import compose, inverse, wrap_angle
 from raspectloc_common.mcl.filter import MaterialMcl, Scan
 from raspectloc_common.messages import ProbeScan
 from raspectloc_common.spectra import SpectralAxis, resample
@@ -35,40 +38,172 @@ def s_to_ns(t: float) -> int:
     return round(float(t) * 1e9)
 
 
+@dataclass(frozen=True)
+class OdometryPolicy:
+    """What the feeder accepts (see ``OdometryFeeder``); the defaults accept everything plausible
+    for a ground robot and never reject a well-formed simulated stream."""
+
+    max_speed_m_s: float = 5.0
+    """A step faster than this (over at least 0.1 s) is a pose jump: rebased, not moved [m/s]."""
+    max_yaw_rate_rad_s: float = 2 * math.pi
+    """A step turning faster than this (over at least 0.1 s) is a pose jump [rad/s]."""
+    max_future_s: float = 1.0
+    """A stamp may run ahead of the local clock by at most this (plus max_time_rate) [s]."""
+    max_time_rate: float = 10.0
+    """Stamps may advance at most this many times faster than the local clock (sim speed-up)."""
+    rebase_after: int = 25
+    """This many consecutive, mutually consistent samples rejected for their stamps (a clock
+    step) start a new time line; 0 = never."""
+
+
+_MIN_STEP_S = 0.1  # below it, the speed bound uses 0.1 s (stamps jitter, steps are tiny)
+
+
 class OdometryFeeder:
     """Odometry samples from the bus, fed to the engine in the offline runner's chunks.
 
     The offline runner (``experiment.run_scenario``) gives the engine, before each scan, every
     sample up to the scan's last reading plus the first sample after it. Feeding the same
     chunks matters for bit-exact equality: the engine unwraps yaw with a cumulative sum per
-    chunk. A sample not newer than the last accepted one is rejected and counted.
+    chunk.
+
+    Policy (``OdometryPolicy``), each outcome counted in ``counts``:
+
+    - ``rejected_order``: stamp not newer than the newest accepted sample (duplicate, reordered,
+      clock stepped back);
+    - ``rejected_time_jump``: stamp further ahead of the newest than the local clock allows
+      (``max_future_s + max_time_rate * elapsed``; only checked when ``arrival_s`` is given);
+    - ``rejected_invalid``: NaN or infinite stamp or pose;
+    - ``jumps``: a pose step beyond ``max_speed_m_s`` / ``max_yaw_rate_rad_s`` (odometry reset,
+      wheel slip spike): accepted, but the odometry reference is rebased so the corrected pose
+      does not move across the step (particles are not moved by it); later samples carry the
+      same correction;
+    - ``rebases``: ``rebase_after`` consecutive samples rejected for their stamps but
+      consistent among themselves: the clock really stepped; a new time line starts
+      (``rebased`` is set for the caller, which must then reset the engine's odometry buffer);
+      a pose jump across the rebase (a restarted odometry source) is rebased as above.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, policy: OdometryPolicy | None = None) -> None:
+        self.policy = policy or OdometryPolicy()
         self._stamps: list[float] = []
         self._poses: list[tuple[float, float, float]] = []
         self._newest = -np.inf
+        self._newest_arrival: float | None = None
+        self._newest_raw: np.ndarray | None = None
         self._newest_pose: tuple[float, float, float] | None = None
+        self._offset: np.ndarray | None = None  # correction after a pose jump (odom frame)
+        self._streak: list[float] = []  # stamps of consecutive time-rejected samples
         self._last_fed = -np.inf
-        self.received = 0
-        self.rejected = 0
+        self.rebased = False
+        self.counts = dict.fromkeys(
+            ("received", "rejected_order", "rejected_time_jump", "rejected_invalid", "jumps",
+             "rebases"), 0)  # fmt: skip
 
-    def push(self, stamp_s: float, pose: tuple[float, float, float]) -> bool:
-        """Queue one sample (stamp [s], pose (x, y, yaw) odom frame); False if rejected."""
-        if not stamp_s > self._newest:
-            self.rejected += 1
+    @property
+    def received(self) -> int:
+        return self.counts["received"]
+
+    @property
+    def rejected(self) -> int:
+        c = self.counts
+        return c["rejected_order"] + c["rejected_time_jump"] + c["rejected_invalid"]
+
+    @property
+    def newest_stamp(self) -> float | None:
+        """Stamp [s] of the newest accepted sample, None before any."""
+        return None if self._newest_raw is None else self._newest
+
+    def push(
+        self, stamp_s: float, pose: tuple[float, float, float], arrival_s: float | None = None
+    ) -> bool:
+        """Queue one sample (stamp [s], pose (x, y, yaw) odom frame, local receipt time
+        [monotonic s] if known); False if rejected (see the class docstring)."""
+        raw = np.asarray(pose, dtype=np.float64)
+        if not (math.isfinite(stamp_s) and raw.shape == (3,) and np.all(np.isfinite(raw))):
+            self.counts["rejected_invalid"] += 1
             return False
+        dt = None if self._newest_raw is None else stamp_s - self._newest
+        if self._newest_raw is not None and not self._stamp_ok(stamp_s, arrival_s):
+            if not self._streak_rebases(stamp_s):
+                return False
+            dt = self._streak[-1] - self._streak[0]  # a restarted source may also jump
+        if dt is not None and self._is_jump(dt, raw):
+            self.counts["jumps"] += 1
+            self._offset = compose(self._newest_pose, inverse(raw))
+        self._streak.clear()
+        corrected = raw if self._offset is None else compose(self._offset, raw)
+        if self._offset is not None and not np.all(np.isfinite(corrected)):
+            self.counts["rejected_invalid"] += 1
+            return False
+        self._accept(stamp_s, tuple(float(v) for v in corrected), raw, arrival_s)
+        return True
+
+    def latest_plausible(self, now: float | None) -> float | None:
+        """The latest stamp [s] the source's clock can plausibly show at local time ``now``
+        [monotonic s]: the newest stamp plus ``max_future_s`` plus ``max_time_rate`` times the
+        local time since it arrived (None before any sample; no growth if times are unknown).
+        The same bound rejects odometry time jumps and scans from the future."""
+        if self._newest_raw is None:
+            return None
+        p = self.policy
+        elapsed = 0.0
+        if now is not None and self._newest_arrival is not None:
+            elapsed = max(0.0, now - self._newest_arrival)
+        return self._newest + p.max_future_s + p.max_time_rate * elapsed
+
+    def _stamp_ok(self, stamp_s: float, arrival_s: float | None) -> bool:
+        if not stamp_s > self._newest:
+            self.counts["rejected_order"] += 1
+            return False
+        if arrival_s is None or self._newest_arrival is None:
+            return True
+        if stamp_s > self.latest_plausible(arrival_s):
+            self.counts["rejected_time_jump"] += 1
+            return False
+        return True
+
+    def _streak_rebases(self, stamp_s: float) -> bool:
+        """Track consecutive time-rejected samples; True when they start a new time line."""
+        if self._streak and not (0 < stamp_s - self._streak[-1] <= self.policy.max_future_s):
+            self._streak.clear()
+        self._streak.append(stamp_s)
+        if not self.policy.rebase_after or len(self._streak) < self.policy.rebase_after:
+            return False
+        self.counts["rebases"] += 1
+        self.rebased = True
+        self._stamps.clear()
+        self._poses.clear()
+        self._last_fed = -np.inf
+        return True
+
+    def _is_jump(self, dt: float, raw: np.ndarray) -> bool:
+        dt = max(dt, _MIN_STEP_S)
+        step = raw - self._newest_raw
+        turn = abs(float(wrap_angle(step[2])))
+        p = self.policy
+        return bool(
+            math.hypot(step[0], step[1]) > p.max_speed_m_s * dt or turn > p.max_yaw_rate_rad_s * dt
+        )
+
+    def _accept(self, stamp_s, pose, raw, arrival_s) -> None:
         self._stamps.append(stamp_s)
         self._poses.append(pose)
         self._newest = stamp_s
+        self._newest_arrival = arrival_s
+        self._newest_raw = raw
         self._newest_pose = pose
-        self.received += 1
-        return True
+        self.counts["received"] += 1
 
     @property
     def newest_pose(self) -> tuple[float, float, float] | None:
         """The newest accepted odometry pose (odom frame), fed or not; None before any."""
         return self._newest_pose
+
+    @property
+    def oldest_pending(self) -> float | None:
+        """Stamp [s] of the oldest sample not yet fed to the engine, None if none."""
+        return self._stamps[0] if self._stamps else None
 
     @property
     def pending(self) -> int:
@@ -126,6 +261,39 @@ class ScanRing:
             if not self._ready.wait_for(lambda: bool(self._items), timeout):
                 return None
             return self._items.popleft()
+
+
+class ArrivalGaps:
+    """Gaps between arrivals of one input stream (local monotonic clock), thread-safe.
+
+    A gap is counted when the next message arrives, so an outage in progress shows in
+    ``last_age_s`` (growing) and enters ``gap_max_s`` / ``gaps`` once the stream is back.
+    """
+
+    def __init__(self, threshold_s: float) -> None:
+        self._threshold = threshold_s
+        self._lock = threading.Lock()
+        self._last: float | None = None
+        self.gap_max_s = 0.0
+        self.gaps = 0
+
+    def note(self, now: float | None = None) -> None:
+        """An arrival at ``now`` [time.monotonic s] (default: now)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if self._last is not None:
+                gap = now - self._last
+                self.gap_max_s = max(self.gap_max_s, gap)
+                self.gaps += gap > self._threshold
+            self._last = now
+
+    def summary(self, prefix: str, now: float | None = None) -> dict[str, float | int]:
+        """``{prefix}_gap_max_s, {prefix}_gaps, last_{prefix}_age_s}`` (age -1.0: none yet)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            age = -1.0 if self._last is None else now - self._last
+            return {f"{prefix}_gap_max_s": self.gap_max_s, f"{prefix}_gaps": self.gaps,
+                    f"last_{prefix}_age_s": age}  # fmt: skip
 
 
 def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:

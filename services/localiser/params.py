@@ -12,6 +12,7 @@ from raspectloc_common.config import from_mapping, load_yaml
 from raspectloc_common.errors import ConfigError
 from raspectloc_common.mcl.params import FilterParams
 from raspectloc_common.spectra import PreprocessingParams
+from services.localiser.feeder import OdometryPolicy
 
 # Large enough that a lock-step run (the sim waits for us) never drops a scan.
 LOCKSTEP_CAPACITY = 100_000
@@ -85,6 +86,23 @@ class LocaliserParams:
     """The estimate counts as converged when its position std is below this [m]."""
     latency_window: int = 1000
     """Latency percentiles are over the last this many updates."""
+    max_future_s: float = 1.0
+    """A scan ending more than this after the newest odometry (plus max_time_rate times the
+    local time since it came) is rejected as from the future; odometry likewise [s]."""
+    max_scan_age_s: float = 5.0
+    """A scan ending more than this before the newest odometry is rejected as stale (after a
+    partition or a stall) [s]; 0 or lock-step: no limit (older than the odometry buffer is)."""
+    max_time_rate: float = 10.0
+    """Odometry stamps may advance at most this many times faster than the local clock."""
+    max_odometry_speed_m_s: float = 5.0
+    """An odometry step faster than this is a jump: the reference is rebased, particles stay."""
+    max_odometry_yaw_rate_rad_s: float = 6.283
+    """An odometry step turning faster than this [rad/s] is a jump (as max_odometry_speed_m_s)."""
+    odometry_rebase_after: int = 25
+    """This many consecutive consistent odometry samples rejected for their stamps mean the
+    clock stepped: start a new time line (0: never)."""
+    input_gap_s: float = 2.0
+    """A pause longer than this between two scans (or two odometry samples) counts as a gap."""
 
     def __post_init__(self) -> None:
         if not self.map:
@@ -92,11 +110,18 @@ class LocaliserParams:
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
         positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
-                    "converged_std_m")  # fmt: skip
+                    "converged_std_m", "max_future_s", "max_time_rate", "max_odometry_speed_m_s",
+                    "max_odometry_yaw_rate_rad_s", "input_gap_s")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {value}")
+        if not (math.isfinite(self.max_scan_age_s) and self.max_scan_age_s >= 0):
+            raise ValueError(f"max_scan_age_s: must be >= 0, got {self.max_scan_age_s}")
+        if self.odometry_rebase_after < 0:
+            raise ValueError(
+                f"odometry_rebase_after: must be >= 0, got {self.odometry_rebase_after}"
+            )
         if not (math.isfinite(self.particles_rate_hz) and self.particles_rate_hz >= 0):
             raise ValueError(f"particles_rate_hz: must be >= 0, got {self.particles_rate_hz}")
         if self.scan_capacity < 1 or self.latency_window < 1:
@@ -104,6 +129,16 @@ class LocaliserParams:
                 f"scan_capacity ({self.scan_capacity}) and latency_window "
                 f"({self.latency_window}): must be >= 1"
             )
+
+    def odometry_policy(self) -> OdometryPolicy:
+        """The odometry input policy these settings describe."""
+        return OdometryPolicy(
+            max_speed_m_s=self.max_odometry_speed_m_s,
+            max_yaw_rate_rad_s=self.max_odometry_yaw_rate_rad_s,
+            max_future_s=self.max_future_s,
+            max_time_rate=self.max_time_rate,
+            rebase_after=self.odometry_rebase_after,
+        )
 
     @property
     def ring_capacity(self) -> int:

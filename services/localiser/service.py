@@ -5,6 +5,36 @@ drop-oldest ring, odometry and truth to queues, commands to a command queue. The
 (``LocaliserService.run``) is the only user of the engine: it drains odometry, takes the next
 scan, waits until odometry brackets the scan's last reading (or drops the scan after
 ``odometry_timeout_s``), updates the filter and publishes pose, particles and diagnostics.
+
+Input policy (clock faults, partitions, floods, bad payloads); every outcome is a counter in
+the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
+
+- A payload that does not decode (wrong encoding, version or type, truncated, oversized: the
+  size limit is checked before decoding) never reaches the filter: ``payloads_rejected``
+  (``payloads_rejected_scan`` / ``_odom`` / ``_truth`` per key); a malformed request on a
+  ``srv/loc/*`` queryable gets an ErrorReply ``bad_request``: ``requests_rejected``.
+- Scans are checked in this order before any waiting: no readings -> ``scans_rejected_empty``;
+  ending at or before the last processed scan (out of order, duplicate) ->
+  ``scans_rejected_order``; ending more than ``max_future_s`` after the newest odometry (plus
+  ``max_time_rate`` times the local time since that odometry arrived) ->
+  ``scans_rejected_future``; starting before the oldest odometry still buffered, or ending more
+  than ``max_scan_age_s`` before the newest odometry (a backlog after a partition; not in
+  lock-step, which processes every scan) -> ``scans_rejected_stale``. A scan within the
+  tolerance waits up to ``odometry_timeout_s`` for odometry past its last reading, else
+  ``scans_dropped_odometry``. A full ring drops the oldest scan: ``scans_dropped_ring``.
+  ``scans_dropped`` is the sum of all of these.
+- Odometry (``feeder.OdometryFeeder``): a stamp not newer than the newest ->
+  ``odometry_rejected_order``; a stamp further ahead than the local clock allows ->
+  ``odometry_rejected_time_jump``; a step faster than ``max_odometry_speed_m_s`` /
+  ``max_odometry_yaw_rate_rad_s`` -> ``odometry_jumps`` (the odometry reference is rebased: the
+  particles do not move across the jump); ``odometry_rebase_after`` consecutive consistent
+  samples rejected for their stamps -> ``odometry_rebases`` (a new time line: the odometry buffer
+  restarts). ``odometry_rejected`` is the sum of the rejections.
+- A non-finite estimate is never published: ``poses_non_finite`` counts the skipped ones.
+- Arrival gaps (local clock): ``scan_gap_max_s`` / ``odometry_gap_max_s`` (largest pause
+  between two arrivals), ``scan_gaps`` / ``odometry_gaps`` (pauses over ``input_gap_s``),
+  ``last_scan_age_s`` / ``last_odometry_age_s`` (since the last arrival; -1.0: none yet),
+  ``input_gap_max_s`` / ``input_gaps`` over both streams.
 """
 
 from __future__ import annotations
@@ -24,6 +54,7 @@ from raspectloc_common.bus import Bus, open_session
 from raspectloc_common.geometry import compose, relative
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
+from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
     ERR_UNAVAILABLE,
@@ -45,6 +76,7 @@ from raspectloc_common.messages import (
 )
 from raspectloc_common.spectra import Preprocessor
 from services.localiser.feeder import (
+    ArrivalGaps,
     LatencyWindow,
     OdometryFeeder,
     ScanRing,
@@ -62,6 +94,8 @@ _COMMAND_WAIT_S = 5.0
 # A stamp within this of the wall clock is taken for a wall-clock stamp (a real probe), so
 # the probe-stamp-to-pose latency is meaningful; sim stamps start near 0.
 _WALL_CLOCK_SLACK_S = 3600.0
+_SCAN_REJECTIONS = ("scans_rejected_empty", "scans_rejected_order", "scans_rejected_future",
+                    "scans_rejected_stale")  # fmt: skip
 
 
 class _Command:
@@ -86,13 +120,16 @@ class LocaliserService:
         seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
         self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed)
         self._scans = ScanRing(p.ring_capacity)
-        self._odometry: queue.SimpleQueue[Odometry] = queue.SimpleQueue()
+        self._odometry: queue.SimpleQueue[tuple[Odometry, float]] = queue.SimpleQueue()
         self._truth: queue.SimpleQueue[Truth] = queue.SimpleQueue()
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
-        self.feeder = OdometryFeeder()
+        self.feeder = OdometryFeeder(p.odometry_policy())
         self.counts: dict[str, int] = dict.fromkeys(
-            ("scans_processed", "scans_dropped_odometry", "scans_rejected_stale", "pose_seq",
-             "diag_seq", "particles_seq", "reinitialisations"), 0)  # fmt: skip
+            ("scans_processed", "scans_dropped_odometry", *_SCAN_REJECTIONS, "pose_seq",
+             "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite"), 0)  # fmt: skip
+        self.scan_gaps = ArrivalGaps(p.input_gap_s)
+        self.odometry_gaps = ArrivalGaps(p.input_gap_s)
+        self._queryables: dict[str, Any] = {}
         self.latency = LatencyWindow(p.latency_window)
         self.stamp_latency = LatencyWindow(p.latency_window)
         self._subs: dict[str, Any] = {}
@@ -127,13 +164,25 @@ class LocaliserService:
                 log.info("%s stopping: %s", self.name, self._diagnostic_counters())
 
     def _declare(self, bus: Bus) -> None:
-        self._subs["scan"] = bus.subscribe(keys.PROBE_SCAN, ProbeScan, self._scans.push)
-        self._subs["odom"] = bus.subscribe(keys.ODOM, Odometry, self._odometry.put)
+        self._subs["scan"] = bus.subscribe(keys.PROBE_SCAN, ProbeScan, self.on_scan)
+        self._subs["odom"] = bus.subscribe(keys.ODOM, Odometry, self.on_odometry)
         if self._needs_truth(self.params.initial):
             self._subs["truth"] = bus.subscribe(keys.SIM_TRUTH, Truth, self._truth.put)
-        bus.queryable(keys.SRV_LOC_SET_POSE, SetPoseRequest, self._on_set_pose)
-        bus.queryable(keys.SRV_LOC_GLOBAL, GlobalLocaliseRequest, self._on_global)
-        bus.queryable(keys.SRV_LOC_STATUS, StatusRequest, self._on_status)
+        q = self._queryables
+        q["set_pose"] = bus.queryable(keys.SRV_LOC_SET_POSE, SetPoseRequest, self._on_set_pose)
+        q["global"] = bus.queryable(keys.SRV_LOC_GLOBAL, GlobalLocaliseRequest, self._on_global)
+        q["status"] = bus.queryable(keys.SRV_LOC_STATUS, StatusRequest, self._on_status)
+
+    def on_scan(self, msg: ProbeScan) -> None:
+        """Subscriber callback (Zenoh thread): note the arrival, hand the scan to the ring."""
+        self.scan_gaps.note()
+        self._scans.push(msg)
+
+    def on_odometry(self, msg: Odometry) -> None:
+        """Subscriber callback (Zenoh thread): note the arrival, queue the sample with it."""
+        now = time.monotonic()
+        self.odometry_gaps.note(now)
+        self._odometry.put((msg, now))
 
     @staticmethod
     def _needs_truth(init: InitialPoseParams) -> bool:
@@ -236,13 +285,24 @@ class LocaliserService:
         except queue.Empty:
             return
         while True:
-            p = msg.pose
-            if not self.feeder.push(ns_to_s(msg.header.stamp_ns), (p.x, p.y, p.yaw)):
-                log.debug("odometry at %d ns rejected (not newer)", msg.header.stamp_ns)
+            odom, arrival = msg
+            p = odom.pose
+            if not self.feeder.push(ns_to_s(odom.header.stamp_ns), (p.x, p.y, p.yaw), arrival):
+                log.debug("odometry at %d ns rejected", odom.header.stamp_ns)
+            if self.feeder.rebased:
+                self._rebase_odometry()
             try:
                 msg = self._odometry.get_nowait()
             except queue.Empty:
                 return
+
+    def _rebase_odometry(self) -> None:
+        """The odometry clock stepped (see OdometryFeeder): restart the buffer on the new time
+        line; the feeder kept the pose continuous, so the particles do not move."""
+        self.feeder.rebased = False
+        self.engine.odometry = OdometryBuffer(self.engine.odometry.horizon_s)
+        self._last_stamp_ns = -1
+        log.warning("odometry clock stepped: new time line from %.3f s", self.feeder.newest_stamp)
 
     def _drain_commands(self) -> None:
         while True:
@@ -259,8 +319,10 @@ class LocaliserService:
 
     def _handle_scan(self, bus: Bus, stop: threading.Event, msg: ProbeScan, received: float):
         stamp_ns = int(msg.stamps_ns.max()) if msg.n_readings else msg.header.stamp_ns
-        if msg.n_readings == 0 or stamp_ns <= self._last_stamp_ns:
-            self.counts["scans_rejected_stale"] += 1
+        rejection = self._scan_rejection(msg, stamp_ns)
+        if rejection is not None:
+            self.counts[rejection] += 1
+            log.debug("scan at %d ns: %s", stamp_ns, rejection)
             return
         t_end = ns_to_s(stamp_ns)
         deadline = time.monotonic() + self.params.odometry_timeout_s
@@ -284,8 +346,35 @@ class LocaliserService:
             self._publish_update(bus, result, stamp_ns, received)
         self._publish_diagnostics(bus)
 
+    def _scan_rejection(self, msg: ProbeScan, stamp_ns: int) -> str | None:
+        """The counter of the policy that rejects ``msg`` (module docstring), None to go on."""
+        if msg.n_readings == 0:
+            return "scans_rejected_empty"
+        if stamp_ns <= self._last_stamp_ns:
+            return "scans_rejected_order"
+        head = self.feeder.newest_stamp
+        if head is None:
+            return None  # no odometry yet: wait for it (odometry_timeout_s)
+        p, t_end = self.params, ns_to_s(stamp_ns)
+        # Ahead of what the odometry's clock can show by now (so a stale head after an
+        # odometry outage does not turn the first scans back into "future" ones).
+        if t_end > self.feeder.latest_plausible(time.monotonic()):
+            return "scans_rejected_future"
+        span = self.engine.odometry.span
+        oldest = span[0] if span is not None else self.feeder.oldest_pending
+        # Lock-step processes every scan however far the odometry runs ahead (it is fed only
+        # up to each scan, so the buffer check below still holds).
+        too_old = not p.lockstep and p.max_scan_age_s > 0 and head - t_end > p.max_scan_age_s
+        if too_old or (oldest is not None and ns_to_s(int(msg.stamps_ns.min())) < oldest):
+            return "scans_rejected_stale"
+        return None
+
     def _publish_update(self, bus: Bus, result: UpdateResult, stamp_ns: int, received: float):
         est = result.estimate
+        if not (np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.covariance))):
+            self.counts["poses_non_finite"] += 1
+            log.error("non-finite estimate at %d ns not published", stamp_ns)
+            return
         cov = 0.5 * (est.covariance + est.covariance.T)
         converged = est.position_std < self.params.converged_std_m
         self.counts["pose_seq"] += 1
@@ -345,14 +434,15 @@ class LocaliserService:
     def _diagnostic_counters(self) -> dict[str, int | float]:
         subs = {k: s.counters() for k, s in self._subs.items()}
         c = self.counts
-        dropped = self._scans.dropped + c["scans_dropped_odometry"] + c["scans_rejected_stale"]
+        rejected_scans = sum(c[k] for k in _SCAN_REJECTIONS)
+        dropped = self._scans.dropped + c["scans_dropped_odometry"] + rejected_scans
         engine = self.engine.counters
         out: dict[str, int | float] = {
             "scans_received": subs.get("scan", {}).get("received", 0),
             "scans_dropped": dropped,
             "scans_dropped_ring": self._scans.dropped,
             "scans_dropped_odometry": c["scans_dropped_odometry"],
-            "scans_rejected_stale": c["scans_rejected_stale"],
+            **{k: c[k] for k in _SCAN_REJECTIONS},
             "scans_processed": c["scans_processed"],
             "scans_gated": int(engine["scans_gated"]),
             "scans_outside_odometry": int(engine["scans_outside_odometry"]),
@@ -360,9 +450,12 @@ class LocaliserService:
             "resamples": int(engine["resamples"]),
             "recoveries": int(engine["recoveries"]),
             "reinitialisations": c["reinitialisations"],
-            "payloads_rejected": sum(s["rejected"] for s in subs.values()),
+            **self._rejection_counters(subs),
             "odometry_received": self.feeder.received,
             "odometry_rejected": self.feeder.rejected,
+            **{f"odometry_{k}": v for k, v in self.feeder.counts.items() if k != "received"},
+            "poses_non_finite": c["poses_non_finite"],
+            **self._gap_counters(),
             "particles": int(self.engine.poses.shape[0]),
             "memory_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "panorama_cells": int(self.engine.cache.cells_filled),
@@ -374,6 +467,28 @@ class LocaliserService:
             out["ess"] = float(self._last.ess)
             out["converged"] = int(self._last.estimate.position_std < self.params.converged_std_m)
         return out
+
+    def _rejection_counters(self, subs: dict[str, dict[str, int]]) -> dict[str, int]:
+        queries = {k: q.counters() for k, q in self._queryables.items()}
+        return {
+            "payloads_rejected": sum(s["rejected"] for s in subs.values()),
+            **{f"payloads_rejected_{k}": s["rejected"] for k, s in subs.items()},
+            "requests_rejected": sum(q["rejected"] for q in queries.values()),
+            **{f"requests_rejected_{k}": q["rejected"] for k, q in queries.items()},
+        }
+
+    def _gap_counters(self) -> dict[str, int | float]:
+        now = time.monotonic()
+        scan, odom = (
+            self.scan_gaps.summary("scan", now),
+            self.odometry_gaps.summary("odometry", now),
+        )
+        return {
+            **scan,
+            **odom,
+            "input_gap_max_s": max(scan["scan_gap_max_s"], odom["odometry_gap_max_s"]),
+            "input_gaps": scan["scan_gaps"] + odom["odometry_gaps"],
+        }
 
     def _save_state(self, force: bool) -> None:
         path = self.params.state_file

@@ -99,20 +99,32 @@ def main(
         if stop.is_set():
             return 0
         with open_session(bus_config) as bus:
-            _declare(bus, spec.uses_sim_clock, clock, driver, name)
-            _loop(bus, driver, params, stop, _Health(bus, name))
+            handles = _declare(bus, spec.uses_sim_clock, clock, driver, name)
+            try:
+                _loop(bus, driver, params, stop, _Health(bus, name))
+            finally:
+                # The subscription and queryable counters (rejected payloads and requests)
+                # are this service's only diagnostics: one line a test or a person can read.
+                log.info("stopped; counters %s", {k: h.counters() for k, h in handles.items()})
     finally:
         clock.close()
         driver.close()
-    log.info("stopped")
     return 0
 
 
-def _declare(bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, name: str) -> None:
+def _declare(
+    bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, name: str
+) -> dict[str, Any]:
+    handles: dict[str, Any] = {}
     if uses_clock:
-        bus.subscribe(keys.SIM_CLOCK, Clock, lambda msg: clock.advance(msg.sim_time_ns))
-    bus.queryable(keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver))
+        handles[keys.SIM_CLOCK] = bus.subscribe(
+            keys.SIM_CLOCK, Clock, lambda msg: clock.advance(msg.sim_time_ns)
+        )
+    handles[keys.SRV_PROBE_CONFIG] = bus.queryable(
+        keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver)
+    )
     log.info("ready: %s publishing on %s", driver.probe_id, bus.key(keys.PROBE_SCAN))
+    return handles
 
 
 class _Health:

@@ -275,10 +275,10 @@ def run_replay(
     threading.Thread(target=lambda: (stop.wait(), player.stop()), daemon=True).start()
     with open_session(bus_config) as bus:
         pubs = _Publishers(bus)
+        control = bus.queryable(keys.SRV_REPLAY_CONTROL, m.ReplayControlRequest, player.control)
         try:
             for topic, enc in channels:
                 pubs.get(remap_topic(topic, table), enc)
-            bus.queryable(keys.SRV_REPLAY_CONTROL, m.ReplayControlRequest, player.control)
             bus.liveliness_token(name)
             pubs.wait_matched(params.wait_subscribers_s)
             _play(player, pubs, bus, paths, table)
@@ -286,6 +286,8 @@ def run_replay(
                 stop.wait()
         finally:
             pubs.close()
+            # Its only diagnostics: how many control requests were served / rejected.
+            log.info("control counters %s", control.counters())
     log.info("replayed %d messages", player.published)
     return 0
 

@@ -274,7 +274,8 @@ def run_viewer(
     inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
     try:
         with open_session(bus_config) as bus:
-            scans = _declare(bus, inbox)
+            subs = _declare(bus, inbox)
+            scans = subs[keys.PROBE_SCAN]
             bus.liveliness_token(name)
             log.info("%s ready on %s (rrd=%s, serve=%s)", name, bus.root, params.rrd, params.serve)
             if ready is not None:
@@ -282,19 +283,23 @@ def run_viewer(
             while not stop.is_set():
                 _drain(viewer, inbox, scans)
             _drain(viewer, inbox, scans, wait=False)
+            log.info("%s stopped; counters %s", name, {k: s.counters() for k, s in subs.items()})
     finally:
         viewer.close()
     return viewer
 
 
-def _declare(bus: Bus, inbox: queue.SimpleQueue) -> Any:
+def _declare(bus: Bus, inbox: queue.SimpleQueue) -> dict[str, Any]:
+    """Subscriptions by key; the probe/scan one is a ring (read by ``_drain``)."""
+    subs: dict[str, Any] = {}
     for key, msg_type, kind in ((keys.LOC_POSE, PoseEstimate, "pose"),
                                 (keys.LOC_PARTICLES, ParticleCloud, "particles"),
                                 (keys.SIM_TRUTH, Truth, "truth"),
                                 (keys.LOC_DIAGNOSTICS, Diagnostics, "diagnostics")):  # fmt: skip
-        bus.subscribe(key, msg_type, lambda msg, kind=kind: inbox.put((kind, msg)))
+        subs[key] = bus.subscribe(key, msg_type, lambda msg, kind=kind: inbox.put((kind, msg)))
     # Only the latest scan matters for the spectrum panel: older ones are dropped.
-    return bus.subscribe_ring(keys.PROBE_SCAN, ProbeScan, capacity=1)
+    subs[keys.PROBE_SCAN] = bus.subscribe_ring(keys.PROBE_SCAN, ProbeScan, capacity=1)
+    return subs
 
 
 def _drain(viewer: Viewer, inbox: queue.SimpleQueue, scans: Any, wait: bool = True) -> None:

@@ -428,3 +428,27 @@ def test_encoding_strings_round_trip():
         CodecError, match="encoding: expected application/msgpack;raspectloc.*got 'zenoh/bytes'"
     ):
         codec.type_for_encoding("zenoh/bytes")
+
+
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.TYPE_NAME)
+def test_each_type_refuses_an_oversized_payload_before_decoding(cls, monkeypatch):
+    """Per message type: one byte over MAX_BYTES is refused without running msgpack, as bytes,
+    bytearray or memoryview (Zenoh hands out all three); at MAX_BYTES msgpack does run."""
+    calls = []
+    real = msgpack.unpackb
+
+    def spy(*args, **kwargs):
+        calls.append(len(args[0]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(codec.msgpack, "unpackb", spy)
+    # A valid-looking start (a map header), then padding: decoding it would be work.
+    big = b"\x83" + b"\x00" * cls.MAX_BYTES
+    assert len(big) == cls.MAX_BYTES + 1
+    for data in (big, bytearray(big), memoryview(big)):
+        with pytest.raises(CodecError, match=rf"{cls.TYPE_NAME}: payload of .*refused before"):
+            codec.decode_as(cls, data)
+    assert calls == []
+    with pytest.raises(CodecError, match="not valid msgpack"):
+        codec.decode_as(cls, big[:-1])
+    assert calls == [cls.MAX_BYTES]

@@ -42,7 +42,14 @@ def test_command_line_overrides_and_lockstep_capacity(tmp_path):
      ({"initial": {"mode": "saved", "fallback": {"mode": "saved"}}}, "cannot fall back"),
      ({"initial": {"mode": "teleport"}}, "not one of"),
      ({"odometry_timeout_s": 0}, "odometry_timeout_s"),
-     ({"scan_capacity": 0}, "scan_capacity")],
+     ({"scan_capacity": 0}, "scan_capacity"),
+     ({"max_future_s": 0}, "max_future_s: must be finite and > 0, got 0"),
+     ({"max_time_rate": float("inf")}, "max_time_rate"),
+     ({"max_odometry_speed_m_s": -1}, "max_odometry_speed_m_s"),
+     ({"max_odometry_yaw_rate_rad_s": 0}, "max_odometry_yaw_rate_rad_s"),
+     ({"input_gap_s": 0}, "input_gap_s"),
+     ({"max_scan_age_s": -1}, "max_scan_age_s: must be >= 0, got -1"),
+     ({"odometry_rebase_after": -1}, "odometry_rebase_after: must be >= 0")],
 )  # fmt: skip
 def test_bad_values_name_the_file_and_field(tmp_path, body, message):
     with pytest.raises(ConfigError, match=message) as err:
@@ -67,3 +74,11 @@ def test_help_explains_the_config(capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "initial:" in out and "truth_offset" in out and "lockstep" in out
+
+
+def test_input_policy_reaches_the_odometry_feeder(tmp_path):
+    config = load_config(_cfg(tmp_path, max_future_s=2.5, max_odometry_speed_m_s=1.5,
+                              odometry_rebase_after=0, max_scan_age_s=0))  # fmt: skip
+    policy = config.params.odometry_policy()
+    assert (policy.max_future_s, policy.max_speed_m_s, policy.rebase_after) == (2.5, 1.5, 0)
+    assert config.params.max_scan_age_s == 0

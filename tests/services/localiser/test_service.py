@@ -219,6 +219,13 @@ def test_set_pose_global_status_and_rejected_payloads(scenario, router, endpoint
         router._session.put(router.key(keys.PROBE_SCAN), b"\x00garbage",
                             encoding=ProbeScan.ENCODING)  # fmt: skip
         assert wait_for(lambda: service._diagnostic_counters()["payloads_rejected"] == 1, 5.0)
+        assert service._diagnostic_counters()["payloads_rejected_scan"] == 1
+        # A malformed request gets an ErrorReply bad_request and is counted per queryable.
+        replies = list(router._session.get(router.key(keys.SRV_LOC_SET_POSE), payload=b"\x93",
+                                           encoding=SetPoseRequest.ENCODING, timeout=5.0))  # fmt: skip
+        assert len(replies) == 1 and replies[0].ok is None
+        counters = service._diagnostic_counters()
+        assert counters["requests_rejected_set_pose"] == counters["requests_rejected"] == 1
         # A scan whose odometry never comes is dropped after the timeout and counted.
         router.publish(keys.PROBE_SCAN, _scan_message(built, 5), block=True)
         assert wait_for(lambda: service.counts["scans_dropped_odometry"] == 1, 5.0)
