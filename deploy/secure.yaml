@@ -82,12 +82,14 @@ services:
     health_timeout_s: 30
     config:
       driver: sim
+      block: false    # over a radio link fresh scans beat a backlog (tests/services/test_partition.py)
   odometry:
     kind: odometry
     after: [probe]
     exit_with: true
     config:
       source: sim
+      block: false
       sim:
         speed: 2.0
         start_delay_s: 1.0
