@@ -6,11 +6,16 @@ The file is JSON (one small object, readable by a human)::
      "pose": [x, y, yaw], "covariance": [[..3..], [..3..], [..3..]], "saved_unix_s": 1.7e9}
 
 ``save_state`` writes a temporary file in the same folder, fsyncs it and renames it over the
-old one (``os.replace`` is atomic on POSIX), so a crash mid-write leaves the previous state.
+old one (``os.replace`` is atomic on POSIX), so a crash mid-write leaves the previous state
+(and at most a temporary file, removed by a later save once it is ``STALE_TEMP_S`` old).
+``load_state`` turns every defect of the file (missing, unreadable, too large, not UTF-8, not
+JSON, wrong fields) into a ``StateError``, so a damaged file makes the localiser fall back
+(its ``initial.fallback``), never fail to start.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
@@ -25,6 +30,10 @@ from raspectloc_common.errors import RaSpectLocError
 
 FORMAT = "raspectloc.localiser_state"
 VERSION = 1
+MAX_BYTES = 64 * 1024
+"""A state file is a few hundred bytes; anything larger is not one (and is not read whole)."""
+STALE_TEMP_S = 60.0
+"""A temporary file of a save this old was left by a crash: the next save removes it [s]."""
 
 
 class StateError(RaSpectLocError):
@@ -70,6 +79,7 @@ def save_state(path: str | Path, saved: SavedPose) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _remove_stale_temps(path)
     try:  # make the rename itself durable; not every file system allows opening a folder
         dir_fd = os.open(path.parent, os.O_RDONLY)
     except OSError:
@@ -82,19 +92,36 @@ def save_state(path: str | Path, saved: SavedPose) -> None:
         os.close(dir_fd)
 
 
+def _remove_stale_temps(path: Path) -> None:
+    """Remove temporary files of earlier saves of ``path`` older than ``STALE_TEMP_S`` (left by
+    a crash mid-write; younger ones may belong to a save in progress)."""
+    cutoff = time.time() - STALE_TEMP_S
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if tmp.stat().st_mtime < cutoff:
+                tmp.unlink()
+        except OSError:
+            pass  # gone already, or not ours to remove: harmless
+
+
 def load_state(path: str | Path) -> SavedPose:
     """Read a state file; any defect raises ``StateError`` naming the file and the reason."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise StateError(f"{path}: no saved state (file missing)") from None
     except OSError as err:
         raise StateError(f"{path}: cannot read: {err.strerror or err}") from err
+    if len(raw) > MAX_BYTES:
+        raise StateError(f"{path}: larger than {MAX_BYTES} bytes: not a localiser state file")
     try:
-        body = json.loads(text)
-    except ValueError as err:
-        raise StateError(f"{path}: not valid JSON ({err})") from err
+        body = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise StateError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start})") from err
+    except (ValueError, RecursionError) as err:  # RecursionError: absurdly nested arrays
+        raise StateError(f"{path}: not valid JSON ({str(err)[:200]})") from err
     if not isinstance(body, dict) or body.get("format") != FORMAT:
         raise StateError(f"{path}: not a localiser state file (format {FORMAT!r} expected)")
     if body.get("version") != VERSION:

@@ -13,19 +13,23 @@ validates, writes and closes chunks on time. Decisions:
   counted rather than blocking Zenoh's threads (which would stall the whole session).
 - A write error (full disk) stops the recorder at once with exit status 1; the file keeps
   everything up to the last complete chunk.
+- Restarted by the supervisor (``RASPECTLOC_RESTART`` = n > 0), it records to
+  ``<stem>.restart<n><suffix>`` instead: the crashed run's file is kept as it is (readable up
+  to its last chunk) and a restart does not fail on it with "exists already".
 """
 
 from __future__ import annotations
 
 import io
 import logging
+import os
 import re
 import socket
 import tarfile
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from raspectloc_common import codec
@@ -214,11 +218,29 @@ class Recorder:
         return out
 
 
+def restart_output(output: str, restarts: int) -> str:
+    """The output file of the ``restarts``-th restart: ``<stem>.restart<n><suffix>`` (0: as is)."""
+    if restarts <= 0:
+        return output
+    path = Path(output)
+    return str(path.with_name(f"{path.stem}.restart{restarts}{path.suffix}"))
+
+
+def _restarts() -> int:
+    """How often the supervisor has restarted this service (``RASPECTLOC_RESTART``; 0 if unset)."""
+    value = os.environ.get("RASPECTLOC_RESTART", "")
+    return int(value) if value.isdigit() else 0
+
+
 def run_recorder(
     params: RecorderParams, bus_config: BusConfig, name: str, stop: threading.Event
 ) -> int:
     """Record until ``stop`` is set (or ``duration_s``); 0 on a clean stop. A write error (full
     disk) stops at once and is raised (``DiskFullError``, exit status 1) after cleanup."""
+    if (restarts := _restarts()) and not params.overwrite:
+        params = replace(params, output=restart_output(params.output, restarts))
+        log.info("restart %d: recording to %s (the earlier files are kept)", restarts,
+                 params.output)  # fmt: skip
     metadata = {
         "recorder": {
             "name": name,

@@ -10,6 +10,13 @@ are up and wakes the loop. Each service moves through the states::
 
 A dependant starts once everything in its ``after`` list is ready (or done). Giving up on a
 service, a signal (``request_stop``) or the end of an ``exit_with`` service stops everything.
+
+Timing (measured in tests/services/test_process_faults.py): a killed child is noticed within
+one ``TICK_S`` and restarted after its backoff (0.5 s by default); a frozen child (SIGSTOP, a
+hung host) loses its token when its Zenoh link lease (``CHILD_LEASE_MS``, which the
+supervisor gives every child) runs out, and is then SIGKILLed at once: a hung process would
+not act on SIGINT. Each child gets ``RASPECTLOC_RESTART`` = how often it has been restarted
+(0 at the first start), so a restarted service can keep what its crashed run wrote.
 """
 
 from __future__ import annotations
@@ -38,6 +45,11 @@ TOKEN_GONE_WAIT_S = 3.0
 """Before a restart, wait up to this long for the old token to vanish [s]."""
 TICK_S = 0.05
 """Longest sleep of the loop between checks [s]."""
+CHILD_LEASE_MS = 3000
+"""Zenoh link lease of the children's sessions [ms] (Zenoh's default is 10 s): the router drops
+a frozen child's session, and so its health token, after this long without a keep-alive.
+Keep-alives go out four times per lease from Zenoh's own threads, so a busy Python program
+(GIL held) still renews it; only a stopped or starved process lets it lapse."""
 EXIT_BAD_INPUT = 2
 
 
@@ -85,6 +97,8 @@ class Supervisor:
 
     def run(self) -> int:
         """Open the router, run until stopped, stop all children. 0 = clean stop, 1 = gave up."""
+        # A missing TLS key is named here, not left to a long Zenoh error from the router.
+        self.deployment.check_files(self.host)
         (self.run_dir / "config").mkdir(parents=True, exist_ok=True)
         with open_session(self.deployment.routers[self.host]) as bus:
             watch = bus.watch_health(self._on_health)
@@ -144,7 +158,8 @@ class Supervisor:
             elif slot.lost_since is None:
                 slot.lost_since = now
             elif now - slot.lost_since >= HUNG_GRACE_S:
-                self._kill_and_fail(slot, "health token lost while the process runs (hung)", now)
+                why = "health token lost while the process runs (hung)"
+                self._kill_and_fail(slot, why, now, first=signal.SIGKILL)
 
     def _dep_ready(self, dep: str) -> bool:
         slot = self.slots.get(dep)
@@ -156,13 +171,14 @@ class Supervisor:
         spec = slot.spec
         cfg = self.run_dir / "config" / f"{spec.name}.yaml"
         section = substitute(spec.config, self._placeholders)
-        text = yaml.safe_dump(
-            {"bus": self.deployment.client_bus(self.host), spec.kind: section}, sort_keys=False
-        )
+        bus = self.deployment.client_bus(self.host, spec.name)
+        bus["options"] = {**bus.get("options", {}), "transport/link/tx/lease": CHILD_LEASE_MS}
+        text = yaml.safe_dump({"bus": bus, spec.kind: section}, sort_keys=False)
         cfg.write_text(text, encoding="utf-8")
         child = ChildProcess(
             spec.name, command_for(spec, cfg), self.sink, self.deployment.workdir,
-            log_file=self.run_dir / f"{spec.name}.log", env=self._env,
+            log_file=self.run_dir / f"{spec.name}.log",
+            env={**self._env, "RASPECTLOC_RESTART": str(slot.restarts)},
         )  # fmt: skip
         try:
             child.run()
@@ -175,9 +191,10 @@ class Supervisor:
         what = "restarted" if slot.restarts else "started"
         self.say(f"{spec.name} {what} (pid {child.pid})")
 
-    def _kill_and_fail(self, slot: _Slot, why: str, now: float) -> None:
-        self.say(f"{slot.spec.name}: {why}: stopping it")
-        status = slot.child.stop(slot.spec.stop_timeout_s)
+    def _kill_and_fail(self, slot: _Slot, why: str, now: float, first: int = signal.SIGINT) -> None:
+        how = "killing" if first == signal.SIGKILL else "stopping"
+        self.say(f"{slot.spec.name}: {why}: {how} it")
+        status = slot.child.stop(slot.spec.stop_timeout_s, first=first)
         self._failed(slot, f"{why}; {describe_status(status)}", status, now)
 
     def _ended(self, slot: _Slot, status: int, now: float) -> None:

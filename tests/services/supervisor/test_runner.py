@@ -21,6 +21,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from services.supervisor.runner import CHILD_LEASE_MS
+
 REPO = Path(__file__).resolve().parents[3]
 FAKE = ["{python}", "-m", "tests.services.supervisor.fake_service"]
 
@@ -174,7 +176,8 @@ def test_dependency_order_health_gating_and_exit_with(up) -> None:
     assert (u.run_dir / "a.log").read_text().startswith("fake a start 1")
     cfg = yaml.safe_load((u.run_dir / "config" / "b.yaml").read_text())
     assert cfg["bus"] == {"mode": "client", "connect": [f"tcp/127.0.0.1:{u.port}"],
-                          "root": cfg["bus"]["root"]}  # fmt: skip
+                          "root": cfg["bus"]["root"],
+                          "options": {"transport/link/tx/lease": CHILD_LEASE_MS}}  # fmt: skip
     u.assert_nothing_left()
 
 
@@ -224,7 +227,7 @@ def test_bad_input_exit_is_not_restarted(up) -> None:
 
 
 def test_hung_service_is_detected_and_restarted(up) -> None:
-    # Drops its token after 0.3 s but keeps running and ignores SIGINT: SIGTERM must end it.
+    # Drops its token after 0.3 s but keeps running and ignores SIGINT: it is SIGKILLed.
     u = up(
         {
             "hung": {
