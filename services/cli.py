@@ -28,7 +28,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.tools.demo_cli", "run the simulated demo on the embedded hotel map"),
     "up": ("services.supervisor.cli", "run a deployment (router, services, restarts, logs)"),
     "bench": ("services.bench.cli", "rerun the benchmark reports (accuracy, global, speed)"),
-    "certs": ("services.tools.certs_cli", "make a CA and certificates for a secure (TLS) deployment"),
+    "status": (
+        "services.tools.status_cli",
+        "ask a running localiser for its state, pose and counters",
+    ),
+    "certs": (
+        "services.tools.certs_cli",
+        "make a CA and certificates for a secure (TLS) deployment",
+    ),
     "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
     "localise": (
