@@ -103,6 +103,11 @@ class LocaliserParams:
     clock stepped: start a new time line (0: never)."""
     input_gap_s: float = 2.0
     """A pause longer than this between two scans (or two odometry samples) counts as a gap."""
+    watchdog_stall_s: float = 5.0
+    """The health token is withdrawn (the supervisor restarts the localiser as hung) when the
+    main loop is stuck this long [s]. Idle waits tick it every 20 ms; the longest single step
+    is one filter update: 0.55 s median, 0.94 s p99 for 100k particles and 36 bearings
+    (benchmarks/reports/2026-12-14-engine-speed.md), so 5 s leaves a 5x margin."""
 
     def __post_init__(self) -> None:
         if not self.map:
@@ -111,7 +116,8 @@ class LocaliserParams:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
         positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
                     "converged_std_m", "max_future_s", "max_time_rate", "max_odometry_speed_m_s",
-                    "max_odometry_yaw_rate_rad_s", "input_gap_s")  # fmt: skip
+                    "max_odometry_yaw_rate_rad_s", "input_gap_s",
+                    "watchdog_stall_s")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

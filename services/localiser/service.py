@@ -4,7 +4,9 @@ Threads. Zenoh callbacks (scans, odometry, truth, queries) only hand data over: 
 drop-oldest ring, odometry and truth to queues, commands to a command queue. The main loop
 (``LocaliserService.run``) is the only user of the engine: it drains odometry, takes the next
 scan, waits until odometry brackets the scan's last reading (or drops the scan after
-``odometry_timeout_s``), updates the filter and publishes pose, particles and diagnostics.
+``odometry_timeout_s``), updates the filter and publishes pose, particles and diagnostics. It
+ticks a ``LoopWatchdog`` on every pass, in every wait and around each update: stuck for
+``watchdog_stall_s``, the loop loses its health token and the supervisor restarts it as hung.
 
 Input policy (clock faults, partitions, floods, bad payloads); every outcome is a counter in
 the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
@@ -50,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common import keys
-from raspectloc_common.bus import Bus, open_session
+from raspectloc_common.bus import Bus, LoopWatchdog, open_session
 from raspectloc_common.geometry import compose, relative
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
@@ -140,6 +142,7 @@ class LocaliserService:
         self._initialised = False
         self._pending_saved: tuple[SavedPose, np.ndarray] | None = None
         self._next_diag = self._next_particles = self._next_save = 0.0
+        self._watchdog: LoopWatchdog | None = None
 
     # -- lifecycle ------------------------------------------------------------------------
     def run(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
@@ -150,7 +153,8 @@ class LocaliserService:
         with open_session(self.config.bus) as bus:
             self._declare(bus)
             self._initialise_from_config()
-            bus.liveliness_token(self.name)
+            # The health token, withdrawn if the loop below stops ticking (a hung engine).
+            self._watchdog = bus.loop_watchdog(self.name, self.params.watchdog_stall_s)
             log.info("%s ready on %s (%d particles, lockstep=%s)", self.name, bus.root,
                      self.engine.poses.shape[0], self.params.lockstep)  # fmt: skip
             if ready is not None:
@@ -159,6 +163,7 @@ class LocaliserService:
                 while not stop.is_set():
                     self._step(bus, stop)
             finally:
+                self._tick()
                 self._save_state(force=True)
                 self._publish_diagnostics(bus)
                 log.info("%s stopping: %s", self.name, self._diagnostic_counters())
@@ -263,7 +268,13 @@ class LocaliserService:
             self._status["state"] = state
 
     # -- main loop ------------------------------------------------------------------------
+    def _tick(self) -> None:
+        """Tell the watchdog the loop is alive: every step, every wait, around each update."""
+        if self._watchdog is not None:
+            self._watchdog.tick()
+
     def _step(self, bus: Bus, stop: threading.Event) -> None:
+        self._tick()
         self._drain_commands()
         self._drain_odometry()
         if not self._initialised:
@@ -330,6 +341,7 @@ class LocaliserService:
         while not self.feeder.ready_for(t_end, exact) and not stop.is_set():
             if time.monotonic() >= deadline:
                 break
+            self._tick()
             self._drain_commands()
             self._drain_odometry(timeout=_POLL_S)
         self.feeder.feed(self.engine, t_end)
@@ -340,7 +352,9 @@ class LocaliserService:
             self._publish_diagnostics(bus)
             return
         self._last_stamp_ns = stamp_ns
+        self._tick()
         result = self.engine.process_scan(scan)
+        self._tick()
         self.counts["scans_processed"] += 1
         if result is not None:
             self._publish_update(bus, result, stamp_ns, received)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,8 +25,15 @@ class OdometryServiceParams:
     """Source name, one of sources.SOURCES."""
     block: bool = True
     """Wait when the network is congested instead of dropping a message (lock-step needs it)."""
+    watchdog_stall_s: float = 5.0
+    """The health token is withdrawn (the supervisor restarts the service as hung) when the
+    source's loop is stuck this long [s]; sources tick at least every 0.5 s, waits included."""
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.watchdog_stall_s) and self.watchdog_stall_s > 0):
+            raise ValueError(
+                f"watchdog_stall_s: must be finite and > 0, got {self.watchdog_stall_s}"
+            )
         if self.source not in SOURCES:
             raise ValueError(f"source: {self.source!r} is not one of {', '.join(SOURCES)}")
 
@@ -50,8 +58,8 @@ def main(
         return 0
     with open_session(bus_config) as bus:
         source.declare(bus)
-        bus.liveliness_token(name)
+        watchdog = bus.loop_watchdog(name, params.watchdog_stall_s)
         log.info("ready: source %s publishing on %s", params.source, bus.key(keys.ODOM))
-        source.run(bus, stop, params.block)
+        source.run(bus, stop, params.block, watchdog.tick)
     log.info("stopped" if stop.is_set() else "finished")
     return 0

@@ -13,7 +13,9 @@ clock moreover only advances past scan i's last stamp once the localiser's Diagn
 ``loc/diagnostics`` report ``scans_processed >= i`` (service_contract.md); while it waits it
 republishes the current clock every ``_REPUBLISH_S`` so a late subscriber catches up, and the
 pacing restarts from the wait's end. At the end of the route (lock-step: once all S scans are
-reported processed) it holds ``end_hold_s`` and returns, so the service exits 0.
+reported processed) it holds ``end_hold_s`` and returns, so the service exits 0. Every wait
+is sliced (``wait_ticking``) so the service's loop watchdog is ticked at least every
+``TICK_EVERY_S``: a long pause is not taken for a stuck loop.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +42,25 @@ __all__ = ["Progress", "SimPlan", "SimSource", "SimSourceParams", "plan", "to_ns
 
 _REPUBLISH_S = 0.5
 PROCESSED_COUNTER = "scans_processed"
+TICK_EVERY_S = 0.5
+"""Longest wait between two ticks of the service's loop watchdog [s] (well under its stall_s)."""
+
+
+def no_tick() -> None:
+    """The default ``watchdog_tick`` of a source's run: no watchdog."""
+
+
+def wait_ticking(stop: threading.Event, seconds: float, watchdog_tick: Callable[[], None]) -> bool:
+    """``stop.wait(seconds)`` in slices of at most ``TICK_EVERY_S``, calling ``watchdog_tick`` before
+    each (a long pause is not a stuck loop); True if ``stop`` was set."""
+    end = time.monotonic() + max(0.0, seconds)
+    while True:
+        watchdog_tick()
+        left = end - time.monotonic()
+        if left <= 0:
+            return stop.is_set()
+        if stop.wait(min(left, TICK_EVERY_S)):
+            return True
 
 
 def to_ns(seconds: Any) -> np.ndarray:
@@ -166,15 +188,18 @@ class SimSource:
         if self.params.lockstep:
             bus.subscribe(keys.LOC_DIAGNOSTICS, Diagnostics, self.progress.on_diagnostics)
 
-    def run(self, bus: Bus, stop: threading.Event, block: bool) -> None:
+    def run(
+        self,
+        bus: Bus,
+        stop: threading.Event,
+        block: bool,
+        watchdog_tick: Callable[[], None] = no_tick,
+    ) -> None:
         prm, p = self.params, self.plan
-        if stop.wait(prm.start_delay_s):
+        if wait_ticking(stop, prm.start_delay_s, watchdog_tick):
             return
         for service in prm.wait_for:
-            if not bus.wait_alive(service, prm.wait_for_timeout_s):
-                raise DriverError(
-                    f"wait_for: {service!r} not alive after {prm.wait_for_timeout_s} s"
-                )
+            self._wait_for(bus, service, watchdog_tick)
         log.info("driving %d ticks, %d scans, %.1f s of sim time at speed %g%s",
                  p.ticks.size, p.scan_end_ns.size, (p.ticks[-1] - p.ticks[0]) * 1e-9,
                  prm.speed, " (lock-step)" if prm.lockstep else "")  # fmt: skip
@@ -182,27 +207,50 @@ class SimSource:
         if prm.time_base == "wall":
             self._offset_ns = time.time_ns() - int(p.ticks[0])
         sent_odom = sent_truth = 0
-        for k, tick in enumerate(p.ticks.tolist()):
+        for k, tick_ns in enumerate(p.ticks.tolist()):
             if prm.lockstep and p.need_processed[k] > self.progress.processed:
-                if not self._hold(bus, int(p.need_processed[k]), stop, block):
+                if not self._hold(bus, int(p.need_processed[k]), stop, block, watchdog_tick):
                     return
-                anchor = (time.monotonic(), tick)
-            due = anchor[0] + (tick - anchor[1]) * 1e-9 / prm.speed
-            if stop.wait(max(0.0, due - time.monotonic())):
+                anchor = (time.monotonic(), tick_ns)
+            due = anchor[0] + (tick_ns - anchor[1]) * 1e-9 / prm.speed
+            if wait_ticking(stop, due - time.monotonic(), watchdog_tick):
                 return
             sent_truth = self._truth(bus, sent_truth, int(p.truth_upto[k]), block)
             sent_odom = self._odometry(bus, sent_odom, int(p.odom_upto[k]), block)
-            self._clock(bus, tick, block)
+            self._clock(bus, tick_ns, block)
         log.info("route finished at sim time %.3f s", p.ticks[-1] * 1e-9)
-        if prm.lockstep and not self._hold(bus, int(p.scan_end_ns.size), stop, block):
+        if prm.lockstep and not self._hold(
+            bus, int(p.scan_end_ns.size), stop, block, watchdog_tick
+        ):
             return
-        stop.wait(prm.end_hold_s)
+        wait_ticking(stop, prm.end_hold_s, watchdog_tick)
 
-    def _hold(self, bus: Bus, count: int, stop: threading.Event, block: bool) -> bool:
-        """Wait for scans_processed >= count; False if stopped. DriverError on timeout."""
+    def _wait_for(self, bus: Bus, service: str, watchdog_tick: Callable[[], None]) -> None:
+        """Wait for ``service``'s health token (ticking); DriverError after the timeout."""
+        timeout = self.params.wait_for_timeout_s
+        end = time.monotonic() + timeout
+        while True:
+            watchdog_tick()
+            left = end - time.monotonic()
+            if left <= 0:
+                raise DriverError(f"wait_for: {service!r} not alive after {timeout} s")
+            if bus.wait_alive(service, min(left, TICK_EVERY_S)):
+                return
+
+    def _hold(
+        self,
+        bus: Bus,
+        count: int,
+        stop: threading.Event,
+        block: bool,
+        watchdog_tick: Callable[[], None],
+    ) -> bool:
+        """Wait for scans_processed >= count (ticking); False if stopped. DriverError on
+        timeout."""
         prm = self.params
         now_tick = int(self.plan.ticks[max(0, self._clock_seq - 1)])
         while not self.progress.wait(count, _REPUBLISH_S):
+            watchdog_tick()
             if stop.is_set():
                 return False
             idle = time.monotonic() - self.progress.changed_at

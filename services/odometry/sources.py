@@ -23,7 +23,7 @@ from raspectloc_common import keys
 from raspectloc_common.bus import Bus
 from raspectloc_common.errors import TrajectoryError
 from raspectloc_common.messages import Header, Odometry, Pose2D
-from services.odometry.sim import SimSource, SimSourceParams, to_ns
+from services.odometry.sim import SimSource, SimSourceParams, no_tick, to_ns, wait_ticking
 
 log = logging.getLogger(__name__)
 
@@ -37,8 +37,16 @@ class OdometrySource(Protocol):
         """Declare the subscriptions the source needs (before the health token)."""
         ...
 
-    def run(self, bus: Bus, stop: threading.Event, block: bool) -> None:
-        """Publish until the source ends or ``stop`` is set; ``block``: wait on congestion.
+    def run(
+        self,
+        bus: Bus,
+        stop: threading.Event,
+        block: bool,
+        watchdog_tick: Callable[[], None] = no_tick,
+    ) -> None:
+        """Publish until the source ends or ``stop`` is set; ``block``: wait on congestion;
+        ``watchdog_tick``: the service's loop watchdog, called at least every ``TICK_EVERY_S`` (also
+        inside waits) while the source works.
 
         Raises ``RaSpectLocError`` for a fault (the service exits 1 or 2).
         """
@@ -90,9 +98,15 @@ class TumSource:
     def declare(self, bus: Bus) -> None:
         """Nothing to subscribe."""
 
-    def run(self, bus: Bus, stop: threading.Event, block: bool) -> None:
+    def run(
+        self,
+        bus: Bus,
+        stop: threading.Event,
+        block: bool,
+        watchdog_tick: Callable[[], None] = no_tick,
+    ) -> None:
         prm = self.params
-        if stop.wait(prm.start_delay_s):
+        if wait_ticking(stop, prm.start_delay_s, watchdog_tick):
             return
         traj, stamps = self.trajectory, self.stamps_ns
         log.info("replaying %d poses (%.1f s) from %s at rate %g",
@@ -100,13 +114,13 @@ class TumSource:
         start, t0 = time.monotonic(), int(stamps[0])
         for j, stamp in enumerate(stamps.tolist()):
             due = start + (stamp - t0) * 1e-9 / prm.rate
-            if stop.wait(max(0.0, due - time.monotonic())):
+            if wait_ticking(stop, due - time.monotonic(), watchdog_tick):
                 return
             header = Header(seq=j, stamp_ns=stamp, frame=prm.frame)
             msg = Odometry(header=header, pose=Pose2D(*traj.poses[j]))
             bus.publish(keys.ODOM, msg, block=block)
         log.info("replay finished")
-        stop.wait(prm.end_hold_s)
+        wait_ticking(stop, prm.end_hold_s, watchdog_tick)
 
 
 @dataclass(frozen=True)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from raspectloc_common import keys
-from raspectloc_common.bus import Bus, BusConfig, open_session
+from raspectloc_common.bus import Bus, BusConfig, LoopWatchdog, open_session
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
@@ -39,8 +40,15 @@ class ProbeServiceParams:
     """One ProbeScan per scan (rotation or sweep), or one per reading."""
     block: bool = True
     """Wait when the network is congested instead of dropping a scan (lock-step needs it)."""
+    watchdog_stall_s: float = 5.0
+    """The health token is withdrawn (the supervisor restarts the probe as hung) when the loop
+    is stuck this long [s]; it passes at least every 0.1 s plus one publish when healthy."""
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.watchdog_stall_s) and self.watchdog_stall_s > 0):
+            raise ValueError(
+                f"watchdog_stall_s: must be finite and > 0, got {self.watchdog_stall_s}"
+            )
         if self.driver not in DRIVERS:
             raise ValueError(f"driver: {self.driver!r} is not one of {', '.join(DRIVERS)}")
         if self.publish not in ("per_rotation", "per_reading"):
@@ -101,7 +109,7 @@ def main(
         with open_session(bus_config) as bus:
             handles = _declare(bus, spec.uses_sim_clock, clock, driver, name)
             try:
-                _loop(bus, driver, params, stop, _Health(bus, name))
+                _loop(bus, driver, params, stop, _Health(bus, name, params.watchdog_stall_s))
             finally:
                 # The subscription and queryable counters (rejected payloads and requests)
                 # are this service's only diagnostics: one line a test or a person can read.
@@ -129,20 +137,24 @@ def _declare(
 
 class _Health:
     """The service's health token, declared while the instrument is up and withdrawn while it
-    is down (unplugged, stalled), so the supervisor and the localiser see the outage."""
+    is down (unplugged, stalled), so the supervisor and the localiser see the outage; also
+    withdrawn while the loop that calls ``update`` is stuck (a ``LoopWatchdog``)."""
 
-    def __init__(self, bus: Bus, name: str) -> None:
-        self._bus, self._name = bus, name
-        self._token = None
+    def __init__(self, bus: Bus, name: str, stall_s: float) -> None:
+        self._bus, self._name, self._stall_s = bus, name, stall_s
+        self._token: LoopWatchdog | None = None
 
     def update(self, up: bool) -> None:
+        """Call on every pass of the loop: ``up`` = the instrument is up."""
         if up and self._token is None:
-            self._token = self._bus.liveliness_token(self._name)
+            self._token = self._bus.loop_watchdog(self._name, self._stall_s)
             log.info("instrument up: health token %s declared", self._name)
         elif not up and self._token is not None:
             self._token.close()
             self._token = None
             log.warning("instrument down: health token %s withdrawn until it is back", self._name)
+        if self._token is not None:
+            self._token.tick()
 
 
 def _loop(

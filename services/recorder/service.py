@@ -5,7 +5,8 @@ validates, writes and closes chunks on time. Decisions:
 
 - Only payloads that decode and validate (``codec.decode`` with the type named by the sample's
   encoding) are stored, byte for byte as received; the stamp of their header becomes the MCAP
-  publish time. Rejected payloads are counted per key (``rejected`` in the stats) and logged
+  publish time. On a key of ``keys.DATA_TYPES`` the message must moreover be that key's type
+  (a valid Truth sent on probe/scan is rejected: no service would accept it there). Rejected payloads are counted per key (``rejected`` in the stats) and logged
   (rate-limited): a recording should replay into services that would reject them anyway.
 - Log time = ``time.time_ns()`` at the callback, forced nondecreasing across keys (taken under
   the queue lock), so the file is in log-time order and per-key order is kept.
@@ -32,7 +33,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from raspectloc_common import codec
+from raspectloc_common import codec, keys
 from raspectloc_common.bus import BusConfig, RawSample, open_session
 from raspectloc_common.errors import CodecError, ConfigError
 from raspectloc_common.recording import (
@@ -200,6 +201,9 @@ class Recorder:
     def _write(self, log_ns: int, topic: str, encoding: str, data: bytes) -> None:
         try:
             msg = codec.decode(data, codec.type_for_encoding(encoding))
+            expected = keys.DATA_TYPES.get(topic)
+            if expected is not None and type(msg) is not expected:
+                raise CodecError(f"{topic} carries {expected.TYPE_NAME}, got {type(msg).TYPE_NAME}")
         except CodecError as err:
             self.rejected[topic] += 1
             now = time.monotonic()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import socket
 import threading
 import time
@@ -386,3 +387,57 @@ def test_a_forked_child_cannot_use_the_bus(hub, caplog):
     _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0
     assert any("fork() with an open Zenoh session" in r.getMessage() for r in caplog.records)
+
+
+# ------------------------------------------------------------ loop watchdog
+
+
+def test_loop_watchdog_withdraws_the_token_while_the_loop_is_stuck(pair, caplog):
+    a, b = pair
+    events = []
+    b.watch_health(lambda service, up: events.append((service, up, time.monotonic())))
+    dog = a.loop_watchdog("probe", stall_s=0.5, check_s=0.02)
+    assert b.wait_alive("probe", DEADLINE_S)
+    for _ in range(20):  # a loop that ticks keeps its token well past stall_s
+        dog.tick()
+        time.sleep(0.05)
+    assert not dog.stalled and dog.stalls == 0 and [e[:2] for e in events] == [("probe", True)]
+    with caplog.at_level(logging.WARNING, logger="raspectloc_common.bus"):
+        t0 = time.monotonic()
+        dog.tick()  # then the loop hangs
+        assert wait_for(lambda: ("probe", False) in [e[:2] for e in events])
+        gone = events[-1][2] - t0
+        assert 0.5 <= gone < 0.5 + 1.0, gone
+        assert dog.stalled and dog.stalls == 1
+        errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+        assert len(errors) == 1
+        assert re.search(r"probe: main loop stuck for 0\.\d s", errors[0].getMessage())
+        dog.tick()  # it recovers: the token comes back
+        assert wait_for(lambda: [e[:2] for e in events][-1] == ("probe", True))
+        assert not dog.stalled and dog.stalls == 1
+        assert "ticked again" in caplog.text
+    dog.close()
+    assert wait_for(lambda: [e[:2] for e in events][-1] == ("probe", False))
+    assert not dog._thread.is_alive() and dog not in a._handles
+    dog.close()  # idempotent
+
+
+def test_loop_watchdog_is_closed_with_its_bus(hub, endpoint, root):
+    bus = member(endpoint, root)
+    dog = bus.loop_watchdog("localiser", stall_s=5.0)
+    assert dog.check_s == 0.1
+    assert hub.wait_alive("localiser", DEADLINE_S)
+    bus.close()
+    assert not dog._thread.is_alive()
+    assert wait_for(lambda: not hub.alive("localiser", timeout=0.2))
+
+
+@pytest.mark.parametrize(
+    ("stall_s", "check_s", "pattern"),
+    [(0.0, None, "stall_s"), (float("nan"), None, "stall_s"), (float("inf"), None, "stall_s"),
+     (True, None, "stall_s"), (1.0, 0.0, "check_s"), (1.0, 2.0, "check_s")],
+)  # fmt: skip
+def test_loop_watchdog_rejects_bad_settings(hub, stall_s, check_s, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        hub.loop_watchdog("probe", stall_s, check_s)
+    assert hub._handles == []

@@ -25,8 +25,9 @@ import yaml
 from raspectloc_common import keys
 from raspectloc_common import recording as rec
 from raspectloc_common.bus import BusConfig, open_session
-from raspectloc_common.messages import PoseEstimate, Truth
-from services.supervisor.local import local_sim_deployment
+from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.messages import Header, Odometry, Pose2D, PoseEstimate, ProbeScan, Truth
+from services.supervisor.local import REPO, free_port, local_sim_deployment
 from services.supervisor.runner import CHILD_LEASE_MS, HUNG_GRACE_S
 from tests.services.deploy_helpers import Supervisor
 
@@ -246,3 +247,78 @@ def _saved_stamp(path: Path) -> int:
         return int(json.loads(path.read_text())["stamp_ns"])
     except (OSError, ValueError, KeyError):
         return -1
+
+
+def _stuck_deployment(tmp_path: Path, stall_s: float) -> tuple[Path, str, str]:
+    """Only a localiser, whose first start hangs in its first update (stuck_localiser)."""
+    robot = f"st{os.getpid()}x{time.monotonic_ns() % 10**9}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    localiser = {
+        "kind": "localiser",
+        "command": ["{python}", "-m", "tests.services.localiser.stuck_localiser"],
+        "health_timeout_s": 60,
+        "restart": {"policy": "on-failure", "limit": 2, "backoff_s": 0.5},
+        "config": {
+            "map": "maps/hotel", "filter": {"particles": 200}, "watchdog_stall_s": stall_s,
+            "initial": {"mode": "gaussian", "pose": [3.0, 7.5, 0.0], "sigma": [0.2, 0.2, 0.2]},
+        },
+    }  # fmt: skip
+    data = {"deployment": "stuck", "robot": robot, "workdir": str(REPO),
+            "router": {"listen": [endpoint]}, "services": {"localiser": localiser}}  # fmt: skip
+    path = tmp_path / "deployment.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path, endpoint, f"rsl/{robot}"
+
+
+def _trigger_update(bus, axis) -> None:
+    """Odometry over 0..1 s and one scan inside it: the localiser runs one update."""
+    for j, t in enumerate(np.arange(0.0, 1.0 + 1e-9, 0.02)):
+        header = Header(seq=j, stamp_ns=int(round(t * 1e9)), frame="odom")
+        bus.publish(keys.ODOM, Odometry(header=header, pose=Pose2D(3.0, 7.5, 0.0)), block=True)
+    stamps = np.rint(np.linspace(0.4, 0.6, 5) * 1e9).astype(np.int64)
+    scan = ProbeScan(
+        header=Header(seq=0, stamp_ns=int(stamps[-1]), frame="robot"), stamps_ns=stamps,
+        bearings=np.linspace(-1.0, 1.0, 5), ranges=np.full(5, np.nan),
+        spectra=np.zeros((5, axis.n)), has_spectrum=np.zeros(5, dtype=bool), axis=axis,
+        integration_time_s=0.01, laser_power_mw=100.0,
+    )  # fmt: skip
+    bus.publish(keys.PROBE_SCAN, scan, block=True)
+
+
+def test_a_stuck_main_loop_is_detected_and_restarted(tmp_path, reliability_figures):
+    """The real localiser under the real supervisor, its engine hung in an update (patched in
+    by the test's wrapper): the watchdog withdraws the token after watchdog_stall_s and the
+    supervisor's hung handling SIGKILLs and restarts it."""
+    stall_s = 1.0  # short for the test; the default is 5 s (LocaliserParams.watchdog_stall_s)
+    path, endpoint, root = _stuck_deployment(tmp_path, stall_s)
+    axis = MaterialMap.load(REPO / "maps" / "hotel").axis
+    sup = TimedSupervisor(path, tmp_path / "run")
+    try:
+        pid = _pid(sup, "localiser")
+        with open_session(BusConfig(mode="client", connect=(endpoint,), root=root)) as bus:
+            watch = Watch(bus)
+            sup.line_after(0, r"\[supervisor\] localiser ready", 60)
+            watch.up_after("localiser", 0, 10)
+            t0 = time.monotonic()
+            _trigger_update(bus, axis)
+            t_hang, _ = sup.line_after(t0, r"process_scan hangs", 10)
+            t_lost, _ = sup.line_after(t0, r"main loop stuck for \d+\.\d s", 10)
+            t_hung, _ = sup.line_after(
+                t0, r"\[supervisor\] localiser: health token lost while the process runs "
+                r"\(hung\): killing it", 10,
+            )  # fmt: skip
+            t_new, m = sup.line_after(t0, r"\[supervisor\] localiser restarted \(pid (\d+)\)", 10)
+            assert not _alive(pid), "the stuck localiser was not killed"
+            watch.up_after("localiser", t_new, 60)
+        # The token lapses after stall_s (checked every 0.1 s), then HUNG_GRACE_S; 2 s of slack.
+        assert t_hung - t_hang <= stall_s + 0.1 + HUNG_GRACE_S + 2.0, t_hung - t_hang
+        reliability_figures.update(
+            injected="localiser engine update hung (real process under the supervisor)",
+            stall_s=stall_s,
+            hang_to_token_withdrawn_s=round(t_lost - t_hang, 3),
+            hang_to_hung_detected_s=round(t_hung - t_hang, 3),
+            hang_to_restarted_s=round(t_new - t_hang, 3),
+            hung_grace_s=HUNG_GRACE_S,
+        )
+    finally:
+        sup.stop()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import threading
 
 import numpy as np
 import pytest
@@ -162,3 +163,22 @@ def test_section_is_strict_and_names_the_field(tmp_path) -> None:
         parse_section({"sim": {"route": ROUTE, "lockstep": "yes"}}, "odometry")
     with pytest.raises(ConfigError, match=r"file: required"):
         parse_section({"source": "tum"}, "odometry")
+
+
+def test_tum_source_ticks_the_watchdog_between_sparse_samples(tmp_path) -> None:
+    from services.odometry.sim import TICK_EVERY_S
+    from services.odometry.sources import TumSource
+    from tests.services.odometry.test_sim import RecordingBus, Ticks
+
+    stamps = np.array([0.0, 1.2])  # 1.2 s apart at rate 1: longer than a tick interval
+    write_tum(tmp_path / "odom.tum", Trajectory(stamps, np.zeros((2, 3)), "odom"))
+    source = TumSource(TumSourceParams(str(tmp_path / "odom.tum"), end_hold_s=0.6))
+    bus, ticks = RecordingBus(), Ticks()
+    source.run(bus, threading.Event(), True, ticks)
+    assert [k for k, _ in bus.published] == [keys.ODOM, keys.ODOM]
+    assert ticks.longest_gap() <= TICK_EVERY_S + 0.3, np.diff(ticks.at)
+
+
+def test_watchdog_stall_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="watchdog_stall_s: must be finite and > 0, got nan"):
+        OdometryServiceParams(watchdog_stall_s=float("nan"))

@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
 
+from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import Diagnostics
 from raspectloc_common.sim.route import RouteParams
-from services.odometry.sim import Progress, SimSource, SimSourceParams, plan, to_ns
+from services.odometry.sim import (
+    TICK_EVERY_S,
+    Progress,
+    SimSource,
+    SimSourceParams,
+    plan,
+    to_ns,
+    wait_ticking,
+)
 from tests.services.probe.harness import HOTEL, write_preset
 
 
@@ -139,3 +149,48 @@ def test_wall_time_base_needs_real_time_pace():
         SimSourceParams(route=route, time_base="wall", speed=2.0)
     with pytest.raises(ValueError, match="time_base"):
         SimSourceParams(route=route, time_base="gps")
+
+
+class Ticks:
+    """A watchdog's tick, recording when it was called."""
+
+    def __init__(self) -> None:
+        self.at = [time.monotonic()]
+
+    def __call__(self) -> None:
+        self.at.append(time.monotonic())
+
+    def longest_gap(self) -> float:
+        return float(np.max(np.diff(self.at + [time.monotonic()])))
+
+
+def test_wait_ticking_slices_a_long_wait_and_stops_early() -> None:
+    ticks, stop = Ticks(), threading.Event()
+    t0 = time.monotonic()
+    assert not wait_ticking(stop, 1.2, ticks)
+    assert 1.2 <= time.monotonic() - t0 < 2.0
+    assert len(ticks.at) >= 4 and ticks.longest_gap() <= TICK_EVERY_S + 0.3
+    threading.Timer(0.2, stop.set).start()
+    assert wait_ticking(stop, 10.0, ticks)
+    assert wait_ticking(stop, -1.0, ticks)  # already stopped, nothing left to wait
+
+
+class NeverAliveBus(RecordingBus):
+    def wait_alive(self, service: str, timeout: float) -> bool:
+        time.sleep(timeout)
+        return False
+
+
+def test_run_ticks_through_its_start_delay_wait_for_and_end_hold(tmp_path) -> None:
+    preset = write_preset(tmp_path)
+    route = RouteParams(waypoints=((2.0, 7.5), (2.6, 7.5)), speed_m_s=0.5)
+    common = dict(map=str(HOTEL), route=route, preset=str(preset), seed=2, speed=1000.0)
+    params = SimSourceParams(**common, start_delay_s=1.2, end_hold_s=1.2, wait_for=("probe",))
+    ticks = Ticks()
+    SimSource(params).run(RecordingBus(), threading.Event(), True, ticks)
+    assert ticks.longest_gap() <= TICK_EVERY_S + 0.3, np.diff(ticks.at)
+    params = SimSourceParams(**common, wait_for=("probe",), wait_for_timeout_s=1.2)
+    ticks = Ticks()
+    with pytest.raises(DriverError, match="wait_for: 'probe' not alive after 1.2 s"):
+        SimSource(params).run(NeverAliveBus(), threading.Event(), True, ticks)
+    assert len(ticks.at) >= 3 and ticks.longest_gap() <= TICK_EVERY_S + 0.3

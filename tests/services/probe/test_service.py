@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
 from raspectloc_common import keys
-from raspectloc_common.bus import QueryError
+from raspectloc_common.bus import BusConfig, QueryError, open_session
 from raspectloc_common.errors import ConfigError
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.messages import (
@@ -20,7 +23,7 @@ from raspectloc_common.sim.presets import load_preset
 from raspectloc_common.sim.route import load_route
 from raspectloc_common.sim.scenario import Scenario
 from services.probe.drivers import SimProbeParams, to_ns
-from services.probe.service import ProbeServiceParams, parse_section
+from services.probe.service import ProbeServiceParams, _Health, _loop, parse_section
 from tests.services.probe.harness import (
     HOTEL,
     Collector,
@@ -164,3 +167,53 @@ def test_section_is_strict_and_names_the_field() -> None:
         parse_section({"driver": "serial"}, "probe")
     with pytest.raises(ConfigError, match=r"route: required"):
         parse_section({"sim": {"map": str(HOTEL)}}, "probe")
+
+
+class _StuckDriver:
+    """A driver that is up and delivers nothing; its read hangs while ``stuck`` is set."""
+
+    up, finished = True, False
+
+    def __init__(self) -> None:
+        self.stuck, self.release = threading.Event(), threading.Event()
+        self.stuck_at = 0.0
+
+    def read(self, timeout: float):
+        if self.stuck.is_set():
+            self.stuck_at = time.monotonic()
+            self.release.wait(20.0)
+            self.stuck.clear()
+        time.sleep(timeout)
+        return None
+
+
+def test_a_stuck_loop_withdraws_the_health_token(caplog) -> None:
+    stall_s, driver, stop = 0.5, _StuckDriver(), threading.Event()
+    params = ProbeServiceParams(watchdog_stall_s=stall_s)
+    with router() as (hub, endpoint):
+        health = Health(hub)
+        bus = open_session(BusConfig(mode="client", connect=(endpoint,), root=hub.root))
+        args = (bus, driver, params, stop, _Health(bus, "probe", stall_s))
+        thread = threading.Thread(target=_loop, args=args, daemon=True)
+        thread.start()
+        try:
+            wait_until(lambda: health.alive("probe"), 10.0, "the probe's token")
+            time.sleep(3 * stall_s)  # idle reads (0.1 s each) keep it
+            assert health.alive("probe")
+            driver.stuck.set()
+            wait_until(lambda: not health.alive("probe"), 10.0, "the token to go")
+            assert time.monotonic() - driver.stuck_at <= stall_s + 1.0
+            assert "probe: main loop stuck" in caplog.text
+            driver.release.set()
+            wait_until(lambda: health.alive("probe"), 10.0, "the token to come back")
+        finally:
+            driver.release.set()
+            stop.set()
+            thread.join(5.0)
+            bus.close()
+    assert not thread.is_alive()
+
+
+def test_watchdog_stall_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="watchdog_stall_s: must be finite and > 0, got 0"):
+        ProbeServiceParams(watchdog_stall_s=0.0)

@@ -154,3 +154,45 @@ def test_service_kind_from_config_stops_on_sigterm(net, tmp_path):
     info = rec.read_info(tmp_path / "svc_0000.mcap")
     assert info.complete and [(t.topic, t.count) for t in info.topics] == [(keys.ODOM, 1)]
     assert info.metadata["recorder"]["name"] == "rec7"
+
+
+class _ListWriter:
+    """Stands in for RecordingWriter: keeps what the recorder writes."""
+
+    def __init__(self) -> None:
+        self.written: list[tuple[str, str, bytes]] = []
+
+    def write(self, topic, encoding, data, log_ns, publish_ns) -> None:
+        self.written.append((topic, encoding, data))
+
+    def poll(self) -> None:
+        pass
+
+
+def test_a_valid_message_of_the_wrong_type_on_a_known_key_is_rejected(caplog):
+    from raspectloc_common.bus import RawSample
+    from services.recorder.service import Recorder
+
+    writer, root = _ListWriter(), "test/types"
+    recorder = Recorder(writer, root, RecorderParams())
+    truth = m.Truth(header=m.Header(seq=1, stamp_ns=7), pose=m.Pose2D(1.0, 2.0, 0.0))
+    samples = [
+        (keys.PROBE_SCAN, truth),  # valid Truth, wrong key: rejected
+        (keys.ODOM, scan(0)),  # likewise
+        (keys.PROBE_SCAN, scan(1)),  # right type: recorded
+        (keys.SIM_TRUTH, truth),  # right type: recorded
+        ("custom/thing", truth),  # a key of no known type: any valid message is recorded
+    ]
+    recorder.start()
+    for key, msg in samples:
+        recorder.on_sample(RawSample(f"{root}/{key}", codec.encode(msg), msg.ENCODING))
+    recorder.stop(5.0)
+    assert [(t, e) for t, e, _ in writer.written] == [
+        (keys.PROBE_SCAN, m.ProbeScan.ENCODING),
+        (keys.SIM_TRUTH, m.Truth.ENCODING),
+        ("custom/thing", m.Truth.ENCODING),
+    ]
+    stats = recorder.stats()
+    assert stats["recorded"] == "3" and stats["rejected"] == "2"
+    assert stats[f"rejected/{keys.PROBE_SCAN}"] == "1" and stats[f"rejected/{keys.ODOM}"] == "1"
+    assert "probe/scan carries ProbeScan, got Truth" in caplog.text
