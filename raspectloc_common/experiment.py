@@ -186,12 +186,12 @@ def _metrics(truth: Trajectory, estimate: Trajectory) -> dict[str, Any]:
     out: dict[str, Any] = {"ate": ate(truth, estimate).to_dict()}
     try:
         out["ate_aligned"] = ate(truth, estimate, align=True).to_dict()
-    except ValueError as err:
+    except (ValueError, TrajectoryError) as err:
         out["ate_aligned"] = None
         out["ate_aligned_note"] = str(err)
     try:
         out["rpe"] = rpe(truth, estimate, delta=1.0, unit="m").to_dict()
-    except ValueError as err:
+    except (ValueError, TrajectoryError) as err:  # e.g. a run shorter than the 1 m step
         out["rpe"] = None
         out["rpe_note"] = str(err)
     return out

@@ -5,6 +5,12 @@ SeedSequence(seed, spawn_key=(stream, ...))``: stream 0 the odometry, stream 1 t
 stream 2 the probe with one child per scan (``spawn_key=(2, i)``). Scan i is therefore the
 same whether it is generated alone, in any order, or among all scans; the localiser can ask
 only for the scans it uses (those at filter updates) and get the results of a full run.
+
+Kidnapped robot (``Scenario.build_kidnapped``). The truth is two route segments end to end: the
+robot drives the first, is carried to the start of the second (a teleport ``KIDNAP_GAP_S``
+after the first ends) and drives on. The wheels feel only the driving, so the odometry of
+each segment is simulated on its own (the second from stream ``(0, 1)``) and the second is
+chained onto the end of the first: the truth jumps, the odometry does not.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from raspectloc_common.geometry import interpolate_poses, wrap_angle
+from raspectloc_common.geometry import compose, interpolate_poses, relative, wrap_angle
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.sim.clutter import ClutterObstacle, place_clutter
 from raspectloc_common.sim.odometry import simulate_odometry
@@ -25,10 +31,14 @@ from raspectloc_common.sim.presets import ScanParams, SimPreset
 from raspectloc_common.sim.probe import ProbeReadings, ProbeSimulator
 from raspectloc_common.trajectory import Trajectory
 
-__all__ = ["Scenario", "ScanSchedule", "build_schedule"]
+__all__ = ["KIDNAP_GAP_S", "Scenario", "ScanSchedule", "build_schedule"]
 
 _ODOMETRY, _CLUTTER, _PROBE = 0, 1, 2
 _EPS = 1e-9
+KIDNAP_GAP_S = 1e-6
+"""Time between the last pose before a kidnap and the first after it [s]. A reading stamped
+inside the gap would see a pose between the two places; at 1 us that needs a reading rate near
+1 MHz to be likely (sweeps carry the scan stamp, on a 5 Hz grid in the presets)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +84,8 @@ class Scenario:
 
     Attributes: preset, seed, with_ranges, truth (Trajectory), map (the localiser's map),
     world_map (map + clutter: what the probe sees), clutter (placed obstacles), odometry
-    (Trajectory, odometry frame), schedule (ScanSchedule).
+    (Trajectory, odometry frame), schedule (ScanSchedule), kidnap_stamps (tuple of the first
+    truth stamp after each teleport [s]; empty unless built by ``build_kidnapped``).
     """
 
     def __init__(
@@ -88,6 +99,7 @@ class Scenario:
         clutter: tuple[ClutterObstacle, ...],
         odometry: Trajectory,
         schedule: ScanSchedule,
+        kidnap_stamps: tuple[float, ...] = (),
     ) -> None:
         self.preset = preset
         self.seed = seed
@@ -98,6 +110,7 @@ class Scenario:
         self.clutter = clutter
         self.odometry = odometry
         self.schedule = schedule
+        self.kidnap_stamps = tuple(float(t) for t in kidnap_stamps)
         self._probe = ProbeSimulator(world_map, preset.probe)
 
     @classmethod
@@ -125,6 +138,50 @@ class Scenario:
         return cls(
             preset, seed, bool(with_ranges), truth, material_map, placed.world_map,
             placed.obstacles, odometry, schedule,
+        )  # fmt: skip
+
+    @classmethod
+    def build_kidnapped(
+        cls,
+        material_map: MaterialMap,
+        before: Trajectory,
+        after: Trajectory,
+        preset: SimPreset,
+        seed: int,
+        with_ranges: bool = False,
+    ) -> Scenario:
+        """A kidnapped robot: drives ``before``, is teleported, drives ``after`` (module doc).
+
+        before, after : Trajectory, >= 2 poses each, map frame. ``after`` is retimed to start
+        ``KIDNAP_GAP_S`` after ``before`` ends (its own durations are kept). The truth is the
+        concatenation; the odometry integrates each segment's motion only, so it has no jump.
+        ``kidnap_stamps`` holds the first stamp after the teleport.
+        """
+        if len(before) < 2 or len(after) < 2:
+            raise ValueError(
+                f"before and after must have at least 2 poses each, got {len(before)} and {len(after)}"
+            )
+        t_jump = float(before.stamps[-1]) + KIDNAP_GAP_S
+        after = Trajectory(after.stamps - after.stamps[0] + t_jump, after.poses, after.name)
+        truth = Trajectory(
+            np.concatenate([before.stamps, after.stamps]),
+            np.concatenate([before.poses, after.poses]),
+            f"kidnap({before.name} -> {after.name})",
+        )
+        base = cls.build(material_map, truth, preset, seed, with_ranges)
+        seed = base.seed
+        odo_a = simulate_odometry(before, preset.odometry, _rng(seed, _ODOMETRY))
+        odo_b = simulate_odometry(after, preset.odometry, _rng(seed, _ODOMETRY, 1))
+        # The second segment's motion, expressed from where the first left the odometry.
+        chained = compose(odo_a.poses[-1], relative(odo_b.poses[0], odo_b.poses))
+        odometry = Trajectory(
+            np.concatenate([odo_a.stamps, odo_b.stamps]),
+            np.concatenate([odo_a.poses, chained]),
+            f"odometry({truth.name})",
+        )
+        return cls(
+            preset, seed, base.with_ranges, truth, material_map, base.world_map, base.clutter,
+            odometry, base.schedule, (t_jump,),
         )  # fmt: skip
 
     def __len__(self) -> int:
@@ -155,6 +212,7 @@ class Scenario:
             "readings_per_scan": int(self.schedule.stamps.shape[1]),
             "clutter_obstacles_placed": len(self.clutter),
             "odometry_poses": len(self.odometry),
+            "kidnap_stamps": list(self.kidnap_stamps),
         }
 
 

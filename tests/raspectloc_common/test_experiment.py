@@ -168,3 +168,13 @@ def test_run_over_a_recording_matches_the_simulated_run(hotel, small_preset, tmp
     RecordingWriter(bare, WriterParams(), root="test").close()
     with pytest.raises(TrajectoryError, match=r"bare.mcap: needs odom and probe/scan messages"):
         run_recording(bare, hotel, params, PreprocessingParams(), InitialPose((0.3, 0.3, 0.3)))
+
+
+def test_metrics_of_a_run_shorter_than_the_rpe_step_report_no_rpe():
+    from raspectloc_common.experiment import _metrics
+
+    stamps = np.arange(5.0)
+    poses = np.c_[np.linspace(0.0, 0.5, 5), np.zeros(5), np.zeros(5)]
+    out = _metrics(Trajectory(stamps, poses), Trajectory(stamps, poses + [0.01, 0.0, 0.0]))
+    assert out["ate"]["translation_m"]["rmse"] == pytest.approx(0.01)
+    assert out["rpe"] is None and "0.500 m" in out["rpe_note"]

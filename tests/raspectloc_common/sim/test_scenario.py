@@ -10,7 +10,8 @@ import pytest
 
 from raspectloc_common.geometry import interpolate_poses
 from raspectloc_common.sim.presets import ScanParams, load_preset
-from raspectloc_common.sim.scenario import Scenario, build_schedule
+from raspectloc_common.sim.scenario import KIDNAP_GAP_S, Scenario, build_schedule
+from raspectloc_common.trajectory import Trajectory
 
 from .conftest import line_truth, tiny_map
 
@@ -104,3 +105,40 @@ def test_scan_index_and_seed_checks_and_report():
     rep = sc.report()
     assert rep["preset"]["bearings"] == 361 and rep["scans"] == len(sc) == 6
     assert rep["clutter_obstacles_placed"] == 0
+
+
+def _east(x0: float, x1: float, y: float, speed: float = 0.2, rate: float = 30.0) -> Trajectory:
+    t = np.arange(0.0, (x1 - x0) / speed + 1e-9, 1.0 / rate)
+    return Trajectory(t, np.column_stack([x0 + speed * t, np.full_like(t, y), np.zeros_like(t)]))
+
+
+def test_kidnapped_truth_jumps_but_the_odometry_does_not():
+    before, after = _east(0.5, 1.5, 1.05), _east(0.5, 2.0, 2.55)  # teleport 1 m back, 1.5 m up
+    sc = Scenario.build_kidnapped(tiny_map(), before, after, load_preset("paper"), seed=3)
+    (t_jump,) = sc.kidnap_stamps
+    assert t_jump == pytest.approx(before.stamps[-1] + KIDNAP_GAP_S)
+    assert sc.truth.stamps[-1] == pytest.approx(t_jump + after.duration)
+    # Truth: one step of about 1.8 m at the jump, ordinary 30 Hz steps elsewhere.
+    step = np.hypot(*np.diff(sc.truth.poses[:, :2], axis=0).T)
+    k = int(np.argmax(step))
+    assert sc.truth.stamps[k + 1] == t_jump and step[k] == pytest.approx(math.hypot(1.0, 1.5))
+    assert np.delete(step, k).max() < 0.2 / 30.0 + 1e-9
+    # Odometry: no step anywhere larger than driving allows (0.2 m/s at 50 Hz, plus noise).
+    odo_step = np.hypot(*np.diff(sc.odometry.poses[:, :2], axis=0).T)
+    assert odo_step.max() < 1.5 * 0.2 / 50.0
+    # Over the second segment it integrates the driving only: 1.5 m east in its own frame.
+    i0 = int(np.searchsorted(sc.odometry.stamps, t_jump))
+    seen = interpolate_poses(sc.odometry.stamps, sc.odometry.poses, [t_jump, sc.truth.stamps[-1]])
+    assert np.hypot(*(seen[1, :2] - seen[0, :2])) == pytest.approx(1.5, rel=0.05)
+    assert sc.odometry.stamps[i0 - 1] <= t_jump <= sc.odometry.stamps[i0]
+    # Readings after the jump see the second place (scans come from the truth).
+    j = int(np.argmax(sc.schedule.scan_stamps > t_jump))
+    pose = interpolate_poses(sc.truth.stamps, sc.truth.poses, sc.schedule.stamps[j, :1])[0]
+    assert pose[1] == pytest.approx(2.55)
+    assert sc.report()["kidnap_stamps"] == [t_jump]
+
+
+def test_kidnap_rejects_short_segments():
+    one = Trajectory([0.0], [[0.5, 1.05, 0.0]])
+    with pytest.raises(ValueError, match="at least 2 poses each"):
+        Scenario.build_kidnapped(tiny_map(), one, _east(0.5, 1.0, 1.05), load_preset("paper"), 0)
