@@ -160,13 +160,16 @@ def rejected_by(cls: type[m.Message], encoding: str, data: bytes) -> bool:
     return False
 
 
-def recorder_rejects(encoding: str, data: bytes) -> bool:
-    """Whether the recorder (decoding by the sample's encoding, any type) rejects this."""
+def recorder_rejects(key: str, encoding: str, data: bytes) -> bool:
+    """Whether the recorder rejects this: it decodes by the sample's encoding, and on a key of
+    ``keys.DATA_TYPES`` the message must moreover be that key's type."""
     try:
-        codec.decode(data, codec.type_for_encoding(encoding))
+        cls = codec.type_for_encoding(encoding)
+        codec.decode(data, cls)
     except CodecError:
         return True
-    return False
+    expected = keys.DATA_TYPES.get(key)
+    return expected is not None and cls is not expected
 
 
 def plan(rng: np.random.Generator, n: int) -> list[tuple[str, str]]:
@@ -258,7 +261,7 @@ def _publish_all(bus, fuzzer: Fuzzer, todo, sent: Counter, recorder: Counter, st
                 pub = pubs[(key, encoding)] = bus.raw_publisher(key, encoding, block=True)
             pub.put(data)
             sent[(key, category)] += 1
-            recorder[key] += recorder_rejects(encoding, data)
+            recorder[key] += recorder_rejects(key, encoding, data)
         if stop.is_set():
             return
         delay = start + (b + 1) * PUBLISH_S / batches - time.monotonic()
