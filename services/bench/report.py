@@ -120,3 +120,26 @@ class Report:
 def default_report_path(topic: str, folder: Path = Path("benchmarks/reports")) -> Path:
     """``benchmarks/reports/<today>-<topic>.md``."""
     return Path(folder) / f"{dt.date.today().isoformat()}-{topic}.md"
+
+
+def command_from_args(words: Sequence[str], args: object, options: Sequence[str]) -> str:
+    """The full command behind ``args``: ``raspectloc`` + ``words`` + every option in ``options``.
+
+    Each option is written with its effective value (defaults included), so the command still
+    regenerates the report when a default changes. ``options`` are argparse ``dest`` names;
+    ``--dest-name`` is the flag. A list value is written as several words, True as a bare flag,
+    False and None not at all.
+    """
+    out = ["raspectloc", *words]
+    for dest in options:
+        value = getattr(args, dest)
+        flag = "--" + dest.replace("_", "-")
+        if value is None or value is False:
+            continue
+        if value is True:
+            out.append(flag)
+        elif isinstance(value, list | tuple):
+            out += [flag, *(str(v) for v in value)]
+        else:
+            out += [flag, str(value)]
+    return shlex.join(out)
