@@ -12,7 +12,7 @@
 
 Why: per update the filter touches 1,000 particles x 361 beams; numpy's fancy indexing builds
 several (N, R) temporaries for that, and each new cell needs 360 rays cast. Measured in
-benchmarks/reports/2026-12-14-engine-speed.md. ``available`` is False without numba; callers
+benchmarks/reports/2026-12-14-bench-speed.md. ``available`` is False without numba; callers
 then use their numpy paths (tests check that both agree).
 """
 

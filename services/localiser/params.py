@@ -106,8 +106,8 @@ class LocaliserParams:
     watchdog_stall_s: float = 5.0
     """The health token is withdrawn (the supervisor restarts the localiser as hung) when the
     main loop is stuck this long [s]. Idle waits tick it every 20 ms; the longest single step
-    is one filter update: 0.55 s median, 0.94 s p99 for 100k particles and 36 bearings
-    (benchmarks/reports/2026-12-14-engine-speed.md), so 5 s leaves a 5x margin."""
+    is one filter update: 0.58 s median, 0.97 s p99 for 100k particles and 36 bearings
+    (benchmarks/reports/2026-12-14-bench-speed.md), so 5 s leaves a 5x margin."""
 
     def __post_init__(self) -> None:
         if not self.map:
