@@ -27,6 +27,10 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from services.bench.report import cpu_model as _cpu  # noqa: E402
+from services.bench.report import distribution_version as _version  # noqa: E402
+
 FUNCTIONS = ("modl2", "sam", "kl", "wasserstein", "slk")
 # name -> (preset, FilterParams overrides, ranges simulated)
 CONFIGS: dict[str, tuple[str, dict, bool]] = {
@@ -193,26 +197,6 @@ def render(results: list[dict], args: argparse.Namespace, elapsed: float, raw: P
               "of magnitude, not ratios).", ""]  # fmt: skip
     lines += ["## How to reproduce", "", "    " + " ".join(["python", *sys.argv]), ""]
     return "\n".join(lines)
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def _version(name: str) -> str:
-    """Installed version of distribution ``name`` (e.g. "numba", "eclipse-zenoh")."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version(name)
-    except PackageNotFoundError:
-        return "not installed"
 
 
 if __name__ == "__main__":

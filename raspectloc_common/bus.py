@@ -211,16 +211,13 @@ class RawPublisher(_Handle):
         return bool(self._entity.matching_status.matching)
 
 
-class Subscription(_Handle, Generic[T]):
-    """Counters of a typed subscription: received, rejected, callback_errors."""
+class _CountedHandle(_Handle):
+    """A handle with thread-safe counters (Zenoh callbacks count, the service reads)."""
 
-    def __init__(self, bus: Bus, key: str, msg_type: type[T]) -> None:
+    def __init__(self, bus: Bus, key: str, names: tuple[str, ...]) -> None:
         super().__init__(bus, None, key)
-        self.msg_type = msg_type
         self._lock = threading.Lock()
-        self._counts = {"received": 0, "rejected": 0, "callback_errors": 0}
-        self._reject_log = _RateLimitedLog(f"rejected payload on {key}")
-        self._error_log = _RateLimitedLog(f"subscriber callback failed on {key}")
+        self._counts = dict.fromkeys(names, 0)
 
     def _count(self, name: str) -> None:
         with self._lock:
@@ -232,12 +229,22 @@ class Subscription(_Handle, Generic[T]):
             return dict(self._counts)
 
     @property
-    def received(self) -> int:
-        return self.counters()["received"]
-
-    @property
     def rejected(self) -> int:
         return self.counters()["rejected"]
+
+
+class Subscription(_CountedHandle, Generic[T]):
+    """Counters of a typed subscription: received, rejected, callback_errors."""
+
+    def __init__(self, bus: Bus, key: str, msg_type: type[T]) -> None:
+        super().__init__(bus, key, ("received", "rejected", "callback_errors"))
+        self.msg_type = msg_type
+        self._reject_log = _RateLimitedLog(f"rejected payload on {key}")
+        self._error_log = _RateLimitedLog(f"subscriber callback failed on {key}")
+
+    @property
+    def received(self) -> int:
+        return self.counters()["received"]
 
     def _decode(self, sample: Any, on_reject: Callable[[str, CodecError], None] | None) -> T | None:
         encoding = str(sample.encoding)
@@ -265,27 +272,12 @@ def _call_safely(fn: Callable[..., Any], errors: _RateLimitedLog, *args: Any) ->
     return True
 
 
-class Queryable(_Handle):
+class Queryable(_CountedHandle):
     """A declared queryable with counters: served, rejected (request failed to decode: an
     ErrorReply bad_request was sent), handler_errors (ErrorReply internal)."""
 
     def __init__(self, bus: Bus, key: str) -> None:
-        super().__init__(bus, None, key)
-        self._lock = threading.Lock()
-        self._counts = {"served": 0, "rejected": 0, "handler_errors": 0}
-
-    def _count(self, name: str) -> None:
-        with self._lock:
-            self._counts[name] += 1
-
-    def counters(self) -> dict[str, int]:
-        """Snapshot of the counters (for Diagnostics)."""
-        with self._lock:
-            return dict(self._counts)
-
-    @property
-    def rejected(self) -> int:
-        return self.counters()["rejected"]
+        super().__init__(bus, key, ("served", "rejected", "handler_errors"))
 
 
 class RingSubscription(Subscription[T]):

@@ -29,18 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from raspectloc_common.errors import ConfigError, RaSpectLocError
+from services.supervisor.security import TlsIdentity
 
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")
 """Names every certificate is valid for (loopback deployments and tests)."""
-
-
-@dataclass(frozen=True)
-class Identity:
-    """Where one identity's files are."""
-
-    name: str
-    certificate: Path
-    key: Path
 
 
 @dataclass(frozen=True)
@@ -49,7 +41,7 @@ class CertSet:
 
     ca_certificate: Path
     ca_key: Path
-    identities: dict[str, Identity]
+    identities: dict[str, TlsIdentity]
 
 
 def _crypto() -> tuple[Any, Any, Any, Any]:
@@ -177,7 +169,7 @@ def generate(
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         cert = _build(x509, hashes, name, ca_cert.subject, key, ca_key, days, False, hosts)
-        made[name] = Identity(name, out / f"{name}.pem", out / f"{name}-key.pem")
+        made[name] = TlsIdentity(name, out / f"{name}.pem", out / f"{name}-key.pem")
         _write(made[name].certificate, cert.public_bytes(pem), private=False)
         _write(made[name].key, key.private_bytes(pem, *key_format), private=True)
     return CertSet(files[0], files[1], made)

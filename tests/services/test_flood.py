@@ -6,8 +6,8 @@ derived ones on probe/scan, evenly between it and the next (so 50 scans/s), each
 scan with its stamps moved 1-9 ms later (valid, newer than the real one, covered by odometry,
 and different stamps so the localiser takes each as a new scan). The localiser's update gate
 is off (every scan is a full filter update, the worst case; with the gate on most flood scans
-cost next to nothing). Then it cannot keep up (an update takes ~20 ms here, a scan comes every
-20 ms): its ring of 2 must drop the oldest scans, count them, and keep the latency bounded,
+cost next to nothing), with ``PARTICLES`` particles. Then it cannot keep up (an update takes
+~35 ms, a scan comes every 20 ms): its ring of 2 must drop the oldest scans, count them, and keep the latency bounded,
 and its memory must stay flat. Latency = pose arrival at the test - the scan's arrival (real
 scans) or publication (flood scans) at the test: one process, one clock.
 """
@@ -35,6 +35,10 @@ pytestmark = [pytest.mark.reliability, pytest.mark.slow]
 
 FACTOR = 10
 """Flood rate / nominal rate."""
+PARTICLES = 20_000
+"""Enough that one full update (~35 ms at 361 bearings: benchmarks/reports/*-bench-speed.md,
+19 ms at 10,000) takes longer than the flood's 20 ms between scans even on a quiet machine;
+with the default 1,000 (6 ms) a quiet machine keeps up and nothing needs dropping."""
 NOMINAL_PERIOD_S = 0.2
 """The paper preset's scan period at speed 1 (5 scans/s)."""
 BEFORE_S, FLOOD_S, AFTER_S = 5.0, 60.0, 5.0
@@ -127,7 +131,9 @@ def _deployment(tmp_path: Path) -> tuple[Path, str, str]:
     services.pop("recorder")
     services["probe"]["after"] = ["localiser"]
     data["scenario"]["route"]["waypoints"] += [[30.0, 7.5], [10.0, 7.5]]  # ~110 s
-    services["localiser"]["config"]["filter"] = {"update_min_d": 0.0, "update_min_a": 0.0}
+    services["localiser"]["config"]["filter"] = {
+        "update_min_d": 0.0, "update_min_a": 0.0, "particles": PARTICLES,
+    }  # fmt: skip
     path = tmp_path / "deployment.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path, endpoint, f"rsl/{robot}"
