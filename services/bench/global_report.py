@@ -12,9 +12,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from raspectloc_common.errors import RaSpectLocError
 from services.bench.global_loc import CONVERGED_M, CVSSP_SECONDS, HOTEL_ROUTE, MODES, write_jsonl
 from services.bench.kidnap import INJECTIONS, START_SIGMA
+from services.bench.plots import figure
 from services.bench.report import Report, markdown_table, median_spread
 
 Record = dict[str, Any]
@@ -189,17 +189,6 @@ def write_outputs(records: list[Record], report: Path, command: str, args) -> li
     return [doc.write(report), jsonl, *pngs]
 
 
-def _figure(ncols: int, nrows: int = 1):
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as err:
-        raise RaSpectLocError(
-            "the bench plots need matplotlib: pip install raspectloc[bench]"
-        ) from err
-    fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
-
-
 def _error_axes(ax, xlabel: str) -> None:
     ax.set_yscale("log")
     ax.axhline(CONVERGED_M, color="k", lw=0.8, ls="--")
@@ -211,7 +200,7 @@ def _error_axes(ax, xlabel: str) -> None:
 def plot_convergence(records: list[Record], path: Path, title: str) -> Path:
     """Error against time (top row) and distance driven (bottom row), a column per mode."""
     modes = [m for m in MODES if _select(records, mode=m)]
-    fig, axes = _figure(len(modes), 2)
+    fig, axes = figure(len(modes), 2)
     for j, mode in enumerate(modes):
         for r in _select(records, mode=mode):
             c = r["curve"]
@@ -229,7 +218,7 @@ def plot_convergence(records: list[Record], path: Path, title: str) -> Path:
 def plot_kidnap(records: list[Record], path: Path, title: str) -> Path:
     """Error against time since the teleport, a column per mode, a colour per injection."""
     modes = [m for m in MODES if _select(records, mode=m)]
-    fig, axes = _figure(len(modes))
+    fig, axes = figure(len(modes))
     colours = dict(zip(INJECTIONS, ("tab:red", "tab:blue", "tab:green"), strict=True))
     for j, mode in enumerate(modes):
         ax = axes[0, j]

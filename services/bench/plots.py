@@ -19,18 +19,31 @@ from raspectloc_common.errors import RaSpectLocError
 Curve = tuple[ArrayLike, ArrayLike]
 
 
-def pyplot() -> Any:
-    """``matplotlib.pyplot`` on the Agg backend; RaSpectLocError saying what to install if absent."""
+def _matplotlib() -> Any:
     try:
         import matplotlib
     except ImportError as err:
         raise RaSpectLocError(
             "the bench plots need matplotlib: pip install raspectloc[bench] (or pass --no-plots)"
         ) from err
-    matplotlib.use("Agg")
+    return matplotlib
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend; RaSpectLocError saying what to install if absent."""
+    _matplotlib().use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def figure(ncols: int, nrows: int = 1, cell: tuple[float, float] = (4.2, 3.2)) -> tuple[Any, Any]:
+    """A pyplot-free ``Figure`` and its (nrows, ncols) axes array, ``cell`` inches per plot."""
+    _matplotlib()
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(cell[0] * ncols, cell[1] * nrows), layout="constrained")
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
 
 
 def plot_path(report: Path, suffix: str) -> Path:

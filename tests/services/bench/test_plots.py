@@ -56,3 +56,11 @@ def test_missing_matplotlib_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     with pytest.raises(RaSpectLocError, match=r"pip install raspectloc\[bench\]"):
         plots.pyplot()
+    with pytest.raises(RaSpectLocError, match=r"pip install raspectloc\[bench\]"):
+        plots.figure(2)
+
+
+def test_figure_has_an_axes_grid(tmp_path):
+    fig, axes = plots.figure(3, 2)
+    assert axes.shape == (2, 3)
+    assert tuple(fig.get_size_inches()) == pytest.approx((12.6, 6.4))
