@@ -402,7 +402,7 @@ def test_loop_watchdog_withdraws_the_token_while_the_loop_is_stuck(pair, caplog)
         dog.tick()
         time.sleep(0.05)
     assert not dog.stalled and dog.stalls == 0 and [e[:2] for e in events] == [("probe", True)]
-    with caplog.at_level(logging.WARNING, logger="raspectloc_common.bus"):
+    with caplog.at_level(logging.WARNING, logger="raspectloc_common.watchdog"):
         t0 = time.monotonic()
         dog.tick()  # then the loop hangs
         assert wait_for(lambda: ("probe", False) in [e[:2] for e in events])
