@@ -2,7 +2,7 @@
 
 raspectloc bench accuracy --dataset DIR [--tours 0 1 2] [--seeds 0 1 2] [--workers 2] ...
 raspectloc bench speed --dataset DIR [--repeats 3] [--no-distributed] ...
-raspectloc bench global ...   (when services/bench/global_loc.py is installed)
+raspectloc bench global [--dataset DIR] [--seeds 0..9] [--kidnap-maps hotel] ...
 
 Each writes a dated markdown report (default benchmarks/reports/<date>-bench-<name>.md) that
 starts with the full command that regenerates it, raw results as JSON lines beside it, and
@@ -13,12 +13,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 
-log = logging.getLogger(__name__)
-
-# name -> (module, one-line help). Modules are imported when the parser is built; a module
-# that is not there (yet) is left out rather than breaking the other benchmarks.
+# name -> (module, one-line help). Each module provides add_arguments(parser) and run(args).
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "accuracy": ("services.bench.accuracy", "ATE/RPE tables of the paper on the CVSSP map"),
     "global": ("services.bench.global_loc", "global localisation and kidnapping success rates"),
@@ -29,13 +25,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
     for name, (module_name, help_) in BENCHMARKS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name != module_name:
-                raise
-            log.debug("bench %s: %s not available", name, module_name)
-            continue
+        module = importlib.import_module(module_name)
         p = sub.add_parser(
             name,
             help=help_,
