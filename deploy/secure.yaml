@@ -37,18 +37,23 @@ hosts:
   base:
     router:
       listen: [tls/0.0.0.0:7447]          # the robot's and the viewer's routers connect here
+      lease_s: 3                          # notice a cut link in 3 s, not Zenoh's 10 s
       identity: base                      # router and (by default) its services use base.pem
     services: [localiser, recorder]
   robot:
     router:
       listen: [tls/127.0.0.1:7447]        # only its own services connect here
       connect: [tls/base-station.local:7447]
+      lease_s: 3
+      reconnect_max_s: 1                  # retry the base at least every second
       identity: robot
     services: [probe, odometry]
   viewer:
     router:
       listen: [tls/127.0.0.1:7447]
       connect: [tls/base-station.local:7447]
+      lease_s: 3
+      reconnect_max_s: 1
       identity: viewer
     services: [viewer]
 

@@ -12,11 +12,14 @@ hosts:
   base:
     router:
       listen: [tcp/0.0.0.0:7447]          # the robot's router connects here
+      lease_s: 3                          # notice a cut link in 3 s, not Zenoh's 10 s
     services: [localiser, recorder, viewer]
   robot:
     router:
       listen: [tcp/127.0.0.1:7447]        # only its own services connect here
       connect: [tcp/base-station.local:7447]  # the base's router (edit)
+      lease_s: 3
+      reconnect_max_s: 1                  # retry the base at least every second
     services: [probe, odometry]
 
 scenario:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +49,7 @@ PATH_KEYS = ("map", "route")
 _TOP = {
     "deployment", "root", "robot", "workdir", "router", "hosts", "scenario", "services", "security",
 }  # fmt: skip
-_ROUTER = {"listen", "connect", "identity"}
+_ROUTER = {"listen", "connect", "identity", "lease_s", "reconnect_max_s"}
 _HOST = {"router", "services"}
 _SERVICE = {
     "kind", "config", "after", "restart", "exit_with", "health_timeout_s", "stop_timeout_s",
@@ -209,6 +210,13 @@ class _Validator:
             what = "an integer" if integer else "a number"
             raise self.err(at, f"expected {what} >= {low:g}, got {value!r}")
         return value
+
+    def millis(self, at: KeyPath, value: Any, low: float) -> int:
+        """A finite number of seconds >= ``low`` as whole milliseconds (for Zenoh settings)."""
+        seconds = self.number(at, value, low)
+        if not math.isfinite(seconds):
+            raise self.err(at, f"expected a finite number, got {seconds!r}")
+        return round(seconds * 1000)
 
     def chunk(self, at: KeyPath, value: Any, what: str) -> str:
         try:
@@ -437,8 +445,20 @@ class _Validator:
         for i, ep in enumerate(listen):
             if isinstance(ep, str) and ep.endswith(":0"):
                 raise self.err(at + ("listen", i), "port 0: services need a fixed port to reach")
+        options: dict[str, Any] = {}
+        if "lease_s" in raw:
+            # How soon this router declares a silent peer (a router across a cut link) gone;
+            # Zenoh's default is 10 s. Each side expires the other by the lease it announces.
+            options["transport/link/tx/lease"] = self.millis(at + ("lease_s",), raw["lease_s"], 0.5)
+        if "reconnect_max_s" in raw:
+            # Zenoh retries a lost connect endpoint with a growing period (up to 4 s by
+            # default); capping it bounds the wait after a link comes back.
+            most = self.millis(at + ("reconnect_max_s",), raw["reconnect_max_s"], 0.1)
+            options["connect/retry"] = {"period_init_ms": min(most, 1000), "period_max_ms": most,
+                                        "period_increase_factor": 2.0}  # fmt: skip
         try:
-            return BusConfig(mode="router", listen=tuple(listen), connect=tuple(connect), root=root)
+            return BusConfig(mode="router", listen=tuple(listen), connect=tuple(connect),
+                             root=root, options=options)  # fmt: skip
         except ConfigError as e:
             key, _, rest = str(e).partition(": ")
             name, _, index = key.partition("[")

@@ -92,8 +92,9 @@ def _deployment(tmp_path: Path, net: NetnsPair) -> tuple[Path, str]:
     data["workdir"] = str(REPO)
     data["robot"] = f"part{net.a}"
     base = f"tcp/{net.b_ip}:{PORT}"
-    data["hosts"]["base"]["router"] = {"listen": [f"tcp/127.0.0.1:{PORT}", base]}
-    data["hosts"]["robot"]["router"] = {"listen": [f"tcp/127.0.0.1:{PORT}"], "connect": [base]}
+    # Only the endpoints change: the routers keep split.yaml's other settings (lease_s).
+    data["hosts"]["base"]["router"]["listen"] = [f"tcp/127.0.0.1:{PORT}", base]
+    data["hosts"]["robot"]["router"].update(listen=[f"tcp/127.0.0.1:{PORT}"], connect=[base])
     data["hosts"]["base"]["services"].remove("viewer")  # rerun: CPU the 2 cores need elsewhere
     services = data["services"]
     services.pop("viewer")

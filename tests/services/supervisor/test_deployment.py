@@ -91,6 +91,16 @@ BAD = {
     "missing router": (GOOD.replace("router:\n  listen: [tcp/127.0.0.1:7447]\n", ""), 1, r"missing required key 'router'"),
     "bad service name": (GOOD.replace("  b:", "  b/c:"), 8, r"not a valid key chunk"),
     "bad yaml": (GOOD + "  c: [\n", 12, r"invalid YAML"),
+    "router lease too short": (
+        GOOD.replace("  listen: [tcp/127.0.0.1:7447]\n", "  listen: [tcp/127.0.0.1:7447]\n  lease_s: 0.1\n"),
+        5,
+        r"router\.lease_s: expected a number >= 0\.5, got 0\.1",
+    ),
+    "router lease not finite": (
+        GOOD.replace("  listen: [tcp/127.0.0.1:7447]\n", "  listen: [tcp/127.0.0.1:7447]\n  lease_s: .inf\n"),
+        5,
+        r"router\.lease_s: expected a finite number",
+    ),
 }  # fmt: skip
 
 
@@ -101,6 +111,21 @@ def test_bad_file_names_line_and_key(tmp_path: Path, case: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:
         load_deployment(path)
     assert str(info.value).startswith(f"{path}:{line}:"), str(info.value)
+
+
+def test_router_lease_and_reconnect_become_zenoh_settings(tmp_path: Path) -> None:
+    text = GOOD.replace(
+        "  listen: [tcp/127.0.0.1:7447]\n",
+        "  listen: [tcp/127.0.0.1:7447]\n  lease_s: 3\n  reconnect_max_s: 1.5\n",
+    )
+    dep = load_deployment(write(tmp_path, text))
+    assert dep.routers[None].options == {
+        "transport/link/tx/lease": 3000,
+        "connect/retry": {"period_init_ms": 1000, "period_max_ms": 1500,
+                          "period_increase_factor": 2.0},
+    }  # fmt: skip
+    dep.routers[None].zenoh_config()  # Zenoh takes both
+    assert load_deployment(write(tmp_path, GOOD, "plain.yaml")).routers[None].options == {}
 
 
 def test_missing_file_is_config_error(tmp_path: Path) -> None:
