@@ -174,6 +174,13 @@ class MaterialMcl:
         """Buffer odometry samples (odom frame): ``stamps`` (K,) [s], ``poses`` (K, 3)."""
         self.odometry.add(stamps, poses)
 
+    def restart_odometry(self) -> None:
+        """Forget the buffered odometry: its clock stepped, so later samples start a new time
+        line. The last update's odometry pose is kept, so the caller must keep the poses
+        continuous across the step (the localiser's OdometryFeeder does) for the particles not
+        to move."""
+        self.odometry = OdometryBuffer(self.odometry.horizon_s)
+
     def needs_update(self, stamp: float) -> bool:
         """Whether a scan whose latest reading is at ``stamp`` would pass the update gate."""
         if self.poses.shape[0] == 0 or not self.odometry.covers([stamp]):

@@ -56,7 +56,6 @@ from raspectloc_common.bus import Bus, LoopWatchdog, open_session
 from raspectloc_common.geometry import compose, relative
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
-from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
     ERR_UNAVAILABLE,
@@ -311,7 +310,7 @@ class LocaliserService:
         """The odometry clock stepped (see OdometryFeeder): restart the buffer on the new time
         line; the feeder kept the pose continuous, so the particles do not move."""
         self.feeder.rebased = False
-        self.engine.odometry = OdometryBuffer(self.engine.odometry.horizon_s)
+        self.engine.restart_odometry()
         self._last_stamp_ns = -1
         log.warning("odometry clock stepped: new time line from %.3f s", self.feeder.newest_stamp)
 

@@ -130,6 +130,22 @@ def test_gating_and_odometry_coverage(room):
     assert mcl.counters["scans_gated"] == 1
 
 
+def test_restarted_odometry_starts_a_new_time_line_without_moving_particles(room):
+    pre = Preprocessor(PreprocessingParams(), room.axis)
+    mcl = MaterialMcl(room, PARAMS, pre, 0)
+    mcl.initialise_gaussian(np.array([2.0, 1.5, 0.0]), np.array([0.1, 0.1, 0.1]))
+    mcl.add_odometry([100.0, 101.0], np.array([[1.0, 2.0, 0.0], [1.0, 2.0, 0.0]]))
+    mcl.process_scan(Scan(np.array([101.0]), np.array([0.0]), np.array([np.nan]),
+                          np.zeros((1, room.axis.n)), np.array([False])))  # fmt: skip
+    before, last = mcl.poses.copy(), mcl.last_update_odometry
+    mcl.restart_odometry()
+    assert mcl.odometry.span is None and not mcl.needs_update(101.0)
+    mcl.add_odometry([0.0, 1.0], np.array([[1.0, 2.0, 0.0], [1.0, 2.0, 0.0]]))  # clock stepped back
+    assert mcl.odometry.span == (0.0, 1.0)
+    np.testing.assert_array_equal(mcl.poses, before)
+    np.testing.assert_array_equal(mcl.last_update_odometry, last)
+
+
 def test_bad_spectra_are_rejected_and_the_filter_stays_usable(room):
     mcl, estimates, errors = _run(room, PARAMS, nan_at=5)
     assert len(estimates) == 12 and np.all(np.isfinite(errors))
