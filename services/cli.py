@@ -37,6 +37,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "make a CA and certificates for a secure (TLS) deployment",
     ),
     "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
+    "world": (
+        "services.tools.world_cli",
+        "make simulated worlds that differ from the map (Gazebo import, perturb, diff)",
+    ),
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
     "localise": (
         "services.tools.localise_cli",
