@@ -11,6 +11,7 @@ Data (publish/subscribe), with the message type each carries (see ``DATA_TYPES``
     odom              Odometry        wheel/visual odometry, odom frame
     sim/truth         Truth           simulated ground-truth pose, map frame
     sim/clock         Clock           simulation time
+    lidar/scan        LidarScan       one planar lidar scan, sensor frame
     loc/pose          PoseEstimate    localiser output, map frame
     loc/particles     ParticleCloud   localiser particles (rate-limited)
     loc/diagnostics   Diagnostics     counters of a service
@@ -45,6 +46,7 @@ PROBE_SCAN = "probe/scan"
 ODOM = "odom"
 SIM_TRUTH = "sim/truth"
 SIM_CLOCK = "sim/clock"
+LIDAR_SCAN = "lidar/scan"
 LOC_POSE = "loc/pose"
 LOC_PARTICLES = "loc/particles"
 LOC_DIAGNOSTICS = "loc/diagnostics"
@@ -64,6 +66,7 @@ DATA_TYPES: Mapping[str, type] = MappingProxyType(
         ODOM: m.Odometry,
         SIM_TRUTH: m.Truth,
         SIM_CLOCK: m.Clock,
+        LIDAR_SCAN: m.LidarScan,
         LOC_POSE: m.PoseEstimate,
         LOC_PARTICLES: m.ParticleCloud,
         LOC_DIAGNOSTICS: m.Diagnostics,

@@ -18,7 +18,8 @@ version is a property of the type, not of an instance, so ``Header`` holds only
 ``seq, stamp_ns, frame``; the codec writes ``v`` beside them on the wire. Messages compare
 equal field by field (arrays by value, NaN equal to NaN, same dtype); they are not hashable.
 
-Frames: ``"map"`` (= ground-truth frame), ``"odom"``, ``"robot"`` (the probe's bearings).
+Frames: ``"map"`` (= ground-truth frame), ``"odom"``, ``"robot"`` (the probe's bearings), a
+sensor's own frame such as ``"lidar"`` (LidarScan angles; its mount places it on the robot).
 """
 
 from __future__ import annotations
@@ -304,6 +305,56 @@ class ProbeScan(Message):
     @property
     def n_readings(self) -> int:
         return int(self.stamps_ns.shape[0])
+
+
+@_message(version=1, max_bytes=1 * MiB)
+class LidarScan(Message):
+    """One planar lidar scan of B beams, taken at ``header.stamp_ns`` (acquisition time) in the
+    sensor frame ``header.frame`` (e.g. "lidar").
+
+    angles : ndarray float64, shape (B,), beam angles [rad, sensor frame], finite
+    ranges : ndarray float64, shape (B,), [m], >= 0; NaN = no return. As in ROS LaserScan, a
+        reader treats a value outside [range_min, range_max] as no return.
+    range_min, range_max : float, [m], finite, 0 <= range_min < range_max
+    mount : Pose2D, pose of the sensor frame in the robot base frame [m, m, rad]
+    sensor_id : str, which lidar (device name or "sim-lidar")
+    1 MiB holds about 65,000 beams.
+    """
+
+    header: Header = field(default_factory=Header)
+    angles: np.ndarray
+    ranges: np.ndarray
+    range_min: float
+    range_max: float
+    mount: Pose2D = field(default_factory=lambda: Pose2D(0.0, 0.0, 0.0))
+    sensor_id: str = ""
+
+    def __post_init__(self) -> None:
+        self._check_header()
+        angles = _array("angles", self.angles, "iuf", np.float64, 1)
+        ranges = _array("ranges", self.ranges, "iuf", np.float64, 1)
+        if ranges.shape != angles.shape:
+            raise ValueError(
+                f"ranges: expected {angles.shape[0]} beams (as angles), got {ranges.shape[0]}"
+            )
+        _finite("angles", angles)
+        known = ranges[~np.isnan(ranges)]
+        if not np.all(np.isfinite(known)) or np.any(known < 0):
+            raise ValueError("ranges: expected finite values >= 0 or NaN (no return)")
+        lo = _float("range_min", self.range_min, 0.0)
+        hi = _float("range_max", self.range_max)
+        if not lo < hi:
+            raise ValueError(f"range_max: expected a number > range_min ({lo}), got {hi}")
+        _check_pose("mount", self.mount)
+        _set(self, "angles", angles)
+        _set(self, "ranges", ranges)
+        _set(self, "range_min", lo)
+        _set(self, "range_max", hi)
+        _set(self, "sensor_id", _str("sensor_id", self.sensor_id))
+
+    @property
+    def n_beams(self) -> int:
+        return int(self.angles.shape[0])
 
 
 @_message(version=1, max_bytes=64 * KiB)

@@ -72,6 +72,21 @@ def clouds(draw):
     )
 
 
+@st.composite
+def lidar_scans(draw):
+    b = draw(st.integers(0, 8))
+    lo = draw(st.floats(0.0, 10.0))
+    return m.LidarScan(
+        header=draw(headers),
+        angles=draw(hnp.arrays(np.float64, b, elements=finite)),
+        ranges=draw(hnp.arrays(np.float64, b, elements=st.one_of(st.just(float("nan")), st.floats(0.0, 1e3)))),
+        range_min=lo,
+        range_max=lo + draw(st.floats(1e-3, 100.0)),
+        mount=draw(poses),
+        sensor_id=draw(names),
+    )
+
+
 opt_pos = st.one_of(st.none(), st.floats(1e-6, 10.0))
 STRATEGIES = {
     m.ProbeScan: scans(),
@@ -94,6 +109,7 @@ STRATEGIES = {
         update_stamp_ns=i64,
     ),
     m.ParticleCloud: clouds(),
+    m.LidarScan: lidar_scans(),
     m.Diagnostics: st.builds(
         m.Diagnostics, header=headers, service=st.text(min_size=1, max_size=64), counters=counters
     ),
@@ -452,3 +468,61 @@ def test_each_type_refuses_an_oversized_payload_before_decoding(cls, monkeypatch
     with pytest.raises(CodecError, match="not valid msgpack"):
         codec.decode_as(cls, big[:-1])
     assert calls == [cls.MAX_BYTES]
+
+
+def _lidar(beams=360):
+    return m.LidarScan(
+        header=m.Header(seq=3, stamp_ns=10**9, frame="lidar"),
+        angles=np.linspace(-np.pi, np.pi, beams, endpoint=False),
+        ranges=np.where(np.arange(beams) % 7 == 0, np.nan, 2.5),
+        range_min=0.12,
+        range_max=12.0,
+        mount=m.Pose2D(0.1, -0.05, 0.3),
+        sensor_id="sim-lidar",
+    )
+
+
+def test_lidar_scan_round_trip_keeps_nan_and_its_wire_names():
+    s = _lidar()
+    payload = codec.encode(s)
+    out = codec.decode_as(m.LidarScan, payload)
+    assert out == s and np.isnan(out.ranges[0]) and out.header.frame == "lidar"
+    assert out.mount == m.Pose2D(0.1, -0.05, 0.3)
+    wire = _wire(s)
+    assert wire["type"] == "LidarScan" and wire["header"]["v"] == 1
+    assert set(wire["body"]) == {"angles", "ranges", "range_min", "range_max", "mount", "sensor_id"}
+    assert wire["body"]["mount"] == [0.1, -0.05, 0.3] and wire["body"]["ranges"]["dtype"] == "<f8"
+    assert codec.type_for_encoding(m.LidarScan.ENCODING) is m.LidarScan
+    assert len(payload) < 7_000  # 360 beams: about 16 bytes each
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "pattern"),
+    [
+        (("body", "ranges", "data"), np.full(360, -1.0).tobytes(), "LidarScan: ranges: expected finite values >= 0"),
+        (("body", "ranges", "shape"), [2], r"LidarScan.ranges.data: expected 16 bytes"),
+        (("body", "angles", "data"), np.full(360, np.nan).tobytes(), "LidarScan: angles: expected finite"),
+        (("body", "range_min"), 12.0, r"LidarScan: range_max: expected a number > range_min"),
+        (("body", "mount"), [0.0, 0.0], "LidarScan.mount: expected a list of 3 numbers"),
+        (("body", "angles", "dtype"), "<f4", "LidarScan.angles.dtype: expected one of <f8"),
+        (("header", "v"), 2, "LidarScan.header.v: schema version 2 not supported"),
+    ],
+)
+def test_lidar_scan_rejections(path, value, pattern):
+    wire = _wire(_lidar())
+    target = wire
+    for part in path[:-1]:
+        target = target[part]
+    target[path[-1]] = value
+    with pytest.raises(CodecError, match=pattern):
+        codec.decode(_pack(wire))
+
+
+def test_lidar_scan_size_limit_is_checked_both_ways():
+    assert m.LidarScan.MAX_BYTES == m.MiB
+    big = _lidar(beams=70_000)  # 2 x 70,000 x 8 bytes > 1 MiB
+    with pytest.raises(CodecError, match=r"LidarScan: encoded size \d+ bytes exceeds the limit of 1048576"):
+        codec.encode(big)
+    with pytest.raises(CodecError, match="LidarScan: payload of 1048577 bytes exceeds the limit"):
+        codec.decode_as(m.LidarScan, b"\x00" * (m.MiB + 1))
+    assert codec.decode_as(m.LidarScan, codec.encode(_lidar(beams=60_000))).n_beams == 60_000

@@ -13,6 +13,7 @@ ALL_SUFFIXES = (
     keys.ODOM,
     keys.SIM_TRUTH,
     keys.SIM_CLOCK,
+    keys.LIDAR_SCAN,
     keys.LOC_POSE,
     keys.LOC_PARTICLES,
     keys.LOC_DIAGNOSTICS,
@@ -26,7 +27,7 @@ def test_layout_matches_design():
     assert keys.health_key("rsl/r", "localiser") == "rsl/r/@health/localiser"
     assert keys.health_pattern("rsl/r") == "rsl/r/@health/*"
     assert set(keys.DATA_TYPES) | set(keys.SERVICE_TYPES) <= set(ALL_SUFFIXES)
-    assert len(set(ALL_SUFFIXES)) == len(ALL_SUFFIXES) == 13
+    assert len(set(ALL_SUFFIXES)) == len(ALL_SUFFIXES) == 14
 
 
 def test_type_tables_name_registered_messages():
@@ -35,6 +36,8 @@ def test_type_tables_name_registered_messages():
     for request, reply in keys.SERVICE_TYPES.values():
         assert {request, reply} <= registered
     assert keys.DATA_TYPES[keys.PROBE_SCAN] is m.ProbeScan
+    assert keys.DATA_TYPES[keys.LIDAR_SCAN] is m.LidarScan
+    assert keys.join("rsl/r", keys.LIDAR_SCAN) == "rsl/r/lidar/scan"
 
 
 def test_every_full_key_is_a_canonical_zenoh_key():

@@ -29,7 +29,7 @@ def scan(**overrides):
 
 
 def test_registry_and_encoding_strings():
-    assert len(m.MESSAGE_TYPES) == 17
+    assert len(m.MESSAGE_TYPES) == 18
     for name, cls in m.MESSAGE_TYPES.items():
         assert cls.TYPE_NAME == name
         assert cls.VERSION == 1
@@ -220,3 +220,58 @@ def test_kw_only_constructors():
     assert re.fullmatch(
         r"Clock\(header=Header\(.*\), sim_time_ns=5\)", repr(m.Clock(sim_time_ns=5))
     )
+
+
+def lidar(**overrides):
+    fields = dict(
+        header=m.Header(seq=1, stamp_ns=100, frame="lidar"),
+        angles=np.array([-np.pi, -np.pi / 2, 0.0, np.pi / 2]),
+        ranges=np.array([1.0, np.nan, 0.0, 11.5]),
+        range_min=0.12,
+        range_max=12.0,
+        mount=m.Pose2D(0.1, 0.0, 0.2),
+        sensor_id="sim-lidar",
+    )
+    fields.update(overrides)
+    return m.LidarScan(**fields)
+
+
+def test_lidar_scan_holds_frozen_float64_copies():
+    angles = np.array([0, 1, 2], dtype=np.int32)
+    s = lidar(angles=angles, ranges=[1.0, 2.0, np.nan])
+    angles[0] = 9
+    assert s.angles[0] == 0.0 and s.angles.dtype == np.float64 and s.ranges.dtype == np.float64
+    assert not s.angles.flags.writeable and not s.ranges.flags.writeable
+    assert s.n_beams == 3 and s.range_min == 0.12 and isinstance(s.range_max, float)
+    assert m.LidarScan(angles=[], ranges=[], range_min=0, range_max=1).mount == m.Pose2D(0, 0, 0)
+    assert lidar() == lidar() and lidar() != lidar(sensor_id="other")
+    with pytest.raises(AttributeError):
+        s.sensor_id = "x"  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "pattern"),
+    [
+        ({"ranges": np.ones(3)}, "ranges: expected 4 beams .as angles., got 3"),
+        ({"angles": np.zeros(5)}, "ranges: expected 5 beams .as angles., got 4"),
+        ({"ranges": np.array([1.0, -0.5, 1.0, 1.0])}, "ranges: expected finite values >= 0 or NaN"),
+        ({"ranges": np.array([1.0, np.inf, 1.0, 1.0])}, "ranges: expected finite values >= 0"),
+        (
+            {"angles": np.array([0.0, np.nan, 0.0, 0.0])},
+            r"angles: expected finite values, got nan at \(1,\)",
+        ),
+        ({"angles": np.zeros((4, 1))}, r"angles: expected a 1-D array, got shape \(4, 1\)"),
+        ({"ranges": np.array(["a"] * 4)}, "ranges: expected dtype kind 'iuf'"),
+        ({"range_min": 12.0}, r"range_max: expected a number > range_min \(12.0\), got 12.0"),
+        ({"range_min": 13.0}, r"range_max: expected a number > range_min \(13.0\)"),
+        ({"range_min": -0.1}, "range_min: expected a number >= 0.0, got -0.1"),
+        ({"range_max": float("inf")}, "range_max: expected a finite number, got inf"),
+        ({"range_min": "0"}, "range_min: expected a number, got str"),
+        ({"mount": (0.0, 0.0, 0.0)}, "mount: expected a Pose2D, got tuple"),
+        ({"sensor_id": 3}, "sensor_id: expected a string, got int"),
+        ({"header": None}, "header: expected a Header, got NoneType"),
+    ],
+)
+def test_lidar_scan_rejects(overrides, pattern):
+    with pytest.raises((ValueError, TypeError), match=pattern):
+        lidar(**overrides)

@@ -87,6 +87,8 @@ def _examples() -> dict[type, m.Message]:
         m.Ack(header=h, message="ok"), m.ErrorReply(header=h, code="bad_request", message="x"),
         m.ReplayControlRequest(header=h, command="status"),
         m.ReplayControlReply(header=h, state="paused", published=1, total=2),
+        m.LidarScan(header=h, angles=np.linspace(-3.0, 3.0, 8), ranges=np.full(8, 2.0),
+                    range_min=0.1, range_max=12.0, mount=pose, sensor_id="sim-lidar"),
     ]  # fmt: skip
     out = {type(msg): msg for msg in msgs}
     assert set(out) == set(m.MESSAGE_TYPES.values()), "a message type has no fuzz seed"
