@@ -30,24 +30,22 @@ truth's span can be interpolated.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from raspectloc_common.geometry import compose, interpolate_poses, relative, wrap_angle
-from raspectloc_common.mcl.motion import (
-    OdometryMotionModel,
-    OdometryMotionModelParams,
-    apply_increments,
-)
+from raspectloc_common.sim._odometry_frames import chain as _chain
+from raspectloc_common.sim._odometry_frames import output_stamps as _output_stamps
+from raspectloc_common.sim.wheel_odometry import WheelOdometryParams, simulate_wheel_odometry
 from raspectloc_common.trajectory import Trajectory
 
 __all__ = ["SimOdometryParams", "simulate_odometry"]
 
-# Output-grid slack [s]: a stamp within this of the truth's end counts as the end.
-_STAMP_EPS = 1e-9
+# A segment translation below this [m] counts as a pure rotation (rot1 = 0), as in nav2_amcl.
+_PURE_ROTATION_TRANS_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -77,6 +75,10 @@ class SimOdometryParams:
     """Odometry output rate [Hz]."""
     start: Literal["zero", "truth"] = "zero"
     """Odometry frame origin: (0, 0, 0) at the first stamp, or the truth's first pose."""
+    model: Literal["segment", "wheel"] = "segment"
+    """Noise model: segment (the alphas and biases above) or wheel (the ``wheel`` section)."""
+    wheel: WheelOdometryParams = field(default_factory=WheelOdometryParams)
+    """Differential-drive wheels and encoders, used when model is wheel."""
 
     def __post_init__(self) -> None:
         for name in ("alpha1", "alpha2", "alpha3", "alpha4"):
@@ -93,13 +95,16 @@ class SimOdometryParams:
                 raise ValueError(f"{name} must be finite and |value| < 0.5, got {value!r}")
         if self.start not in ("zero", "truth"):
             raise ValueError(f"start must be 'zero' or 'truth', got {self.start!r}")
-
-    def motion_params(self) -> OdometryMotionModelParams:
-        """The motion model parameters the per-segment noise is drawn with."""
-        return OdometryMotionModelParams(self.alpha1, self.alpha2, self.alpha3, self.alpha4)
+        if self.model not in ("segment", "wheel"):
+            raise ValueError(f"model must be 'segment' or 'wheel', got {self.model!r}")
+        if not isinstance(self.wheel, WheelOdometryParams):
+            raise ValueError(f"wheel must be WheelOdometryParams, got {type(self.wheel).__name__}")
 
     def drift(self) -> dict[str, float]:
-        """Nominal random drift (1 sigma) and bias implied by the parameters (module docstring)."""
+        """Nominal random drift (1 sigma) and bias implied by the parameters (module docstring);
+        for the wheel model ``WheelOdometryParams.drift()`` (at 0.5 m/s and 0.5 rad/s)."""
+        if self.model == "wheel":
+            return self.wheel.drift()
         per_m = self.noise_segment_m
         return {
             "distance_std_per_sqrt_m": math.sqrt(self.alpha3 * per_m),
@@ -114,7 +119,8 @@ class SimOdometryParams:
 def simulate_odometry(
     truth: Trajectory, params: SimOdometryParams, rng: np.random.Generator
 ) -> Trajectory:
-    """Noisy odometry along ``truth`` (see the module docstring).
+    """Noisy odometry along ``truth`` (see the module docstring), or, with ``model: wheel``,
+    ``simulate_wheel_odometry(truth, params.wheel, params.rate_hz, params.start, rng)``.
 
     truth : Trajectory with at least 2 poses, [s] and [m, m, rad] (not modified).
     params : SimOdometryParams. rng : numpy Generator (the only source of randomness).
@@ -122,6 +128,8 @@ def simulate_odometry(
     """
     if len(truth) < 2:
         raise ValueError(f"truth must have at least 2 poses, got {len(truth)}")
+    if params.model == "wheel":
+        return simulate_wheel_odometry(truth, params.wheel, params.rate_hz, params.start, rng)
     t, p = truth.stamps, truth.poses
     u = _motion_parameter(p, params)
     u_b, t_b = _boundaries(t, u)
@@ -171,34 +179,57 @@ def _segment_corrections(
     truth_b: NDArray, params: SimOdometryParams, rng: np.random.Generator
 ) -> NDArray[np.float64]:
     """Per segment, the pose error (true increment^-1 ⊕ noisy increment), shape (K, 3)."""
-    model = OdometryMotionModel(params.motion_params())
-    rot1, trans, rot2 = model.decompose(truth_b[:-1], truth_b[1:])
-    r1, tr, r2 = model.sample_increments(rot1, trans, rot2, rng)
+    rot1, trans, rot2 = _decompose(truth_b[:-1], truth_b[1:])
+    r1, tr, r2 = _sample_increments(rot1, trans, rot2, params, rng)
     tr = tr * (1.0 + params.distance_scale_error)
     turn = wrap_angle(rot1 + rot2)
     r2 = r2 + params.rotation_scale_error * turn + params.yaw_bias_rad_per_m * trans
-    zero = np.zeros((rot1.size, 3))
-    exact = apply_increments(zero, rot1, trans, rot2)
-    noisy = apply_increments(zero, r1, tr, r2)
+    exact = _apply_increments(rot1, trans, rot2)
+    noisy = _apply_increments(r1, tr, r2)
     return relative(exact, noisy)
 
 
-def _chain(start: NDArray, increments: NDArray) -> NDArray[np.float64]:
-    """Poses start, start ⊕ inc0, start ⊕ inc0 ⊕ inc1, ...: shape (K + 1, 3), vectorised."""
-    yaw = start[2] + np.concatenate([[0.0], np.cumsum(increments[:, 2])])
-    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
-    dx = c * increments[:, 0] - s * increments[:, 1]
-    dy = s * increments[:, 0] + c * increments[:, 1]
-    x = start[0] + np.concatenate([[0.0], np.cumsum(dx)])
-    y = start[1] + np.concatenate([[0.0], np.cumsum(dy)])
-    return np.column_stack([x, y, wrap_angle(yaw)])
+# Thrun's sample_motion_model_odometry in the variance form (Probabilistic Robotics, table
+# 5.6), written here so that the simulator imports nothing of the filter it is testing.
 
 
-def _output_stamps(t0: float, t1: float, rate_hz: float) -> NDArray[np.float64]:
-    n = int(math.floor((t1 - t0) * rate_hz + _STAMP_EPS)) + 1
-    stamps = t0 + np.arange(n) / rate_hz
-    stamps = stamps[stamps < t1 + _STAMP_EPS]
-    stamps[-1] = min(stamps[-1], t1)
-    if t1 - stamps[-1] > _STAMP_EPS:
-        stamps = np.append(stamps, t1)
-    return stamps
+def _decompose(a: NDArray, b: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Increments a -> b, shape (K, 3) each, as (rot1, trans, rot2) [rad, m, rad], shape (K,)."""
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    trans = np.hypot(dx, dy)
+    travel = wrap_angle(np.arctan2(dy, dx) - a[:, 2])
+    rot1 = np.where(trans < _PURE_ROTATION_TRANS_M, 0.0, travel)
+    rot2 = wrap_angle(b[:, 2] - a[:, 2] - rot1)
+    return rot1, trans, rot2
+
+
+def _sample_increments(
+    rot1: NDArray, trans: NDArray, rot2: NDArray, params: SimOdometryParams, rng: np.random.Generator
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Noisy (rot1, trans, rot2): zero-mean Gaussian noise with the variance form's variances
+
+    var_rot1 = alpha1 rot1^2 + alpha2 trans^2, var_trans = alpha3 trans^2 + alpha4 (rot1^2 +
+    rot2^2), var_rot2 = alpha1 rot2^2 + alpha2 trans^2, rotations folded to min(|r|, pi - |r|)
+    (a reversing robot is not charged two half turns). One ``standard_normal((K, 3))`` call.
+    """
+    r1, r2 = _fold(rot1), _fold(rot2)
+    t2 = np.square(trans)
+    var_rot1 = params.alpha1 * r1**2 + params.alpha2 * t2
+    var_trans = params.alpha3 * t2 + params.alpha4 * (r1**2 + r2**2)
+    var_rot2 = params.alpha1 * r2**2 + params.alpha2 * t2
+    std = np.sqrt(np.stack([var_rot1, var_trans, var_rot2], axis=-1))
+    eps = rng.standard_normal((rot1.size, 3)) * std
+    return wrap_angle(rot1 - eps[:, 0]), trans - eps[:, 1], wrap_angle(rot2 - eps[:, 2])
+
+
+def _fold(rot: NDArray) -> NDArray[np.float64]:
+    """min(|rot|, pi - |rot|): the turn of forward or backward travel."""
+    mag = np.abs(wrap_angle(rot))
+    return np.minimum(mag, np.pi - mag)
+
+
+def _apply_increments(rot1: NDArray, trans: NDArray, rot2: NDArray) -> NDArray[np.float64]:
+    """The poses (K, 3) reached from the origin by the increments (rot1, trans, rot2)."""
+    return np.column_stack(
+        [trans * np.cos(rot1), trans * np.sin(rot1), wrap_angle(rot1 + rot2)]
+    )
