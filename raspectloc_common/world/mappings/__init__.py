@@ -1,0 +1,1 @@
+"""Shipped model-name -> material mapping files (package data; see ``world.mapping``)."""
