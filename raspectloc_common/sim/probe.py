@@ -23,17 +23,30 @@ when asked for (``with_ranges``): true range + Normal(0, range_noise_sigma_m).
 
 The map's library is never modified: the normalised copy is made once at construction, and
 all noise comes from the caller's generator.
+
+Instrument path (``instrument=InstrumentParams``): readings that hit a cell with a spectrum are
+synthesised by ``sim.instrument.InstrumentSimulator`` instead, from the raw spectrum of the hit
+material's name (``raw_spectra``; else of its spectrum name; else the world library row), with
+its own line shape, calibration error (drawn once from ``instrument_rng``), detector response,
+per-material optics and noise (the noise fields above are then unused), at range
+max(r, min_range_m) [m] and this ``exposure``. The driver's step, ``pixel_axis.to_library_axis``
+with the instrument's nominal calibration, puts the counts on the world map's axis, so the
+readings look as on the library path. ``has_spectrum`` follows the same rule on both paths.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.pixel_axis import to_library_axis
+from raspectloc_common.raw_spectra import RawSpectrum
+from raspectloc_common.sim.instrument import InstrumentParams, InstrumentSimulator
 from raspectloc_common.spectra import Preprocessor, SpectralAxis
 
 __all__ = [
@@ -173,9 +186,20 @@ class ProbeSimulator:
     """Synthesises readings in ``world_map`` (which may hold clutter the localiser lacks).
 
     world_map : MaterialMap; params : ProbePhysicsParams. Both are kept, never modified.
+    instrument : InstrumentParams for the instrument path (None: the library path).
+    raw_spectra : material (or spectrum) name -> RawSpectrum (``read_raw_spectra``), used only
+    on the instrument path. instrument_rng : draws the instrument's calibration error once
+    (None: ``default_rng(0)``, so a run without one is repeatable).
     """
 
-    def __init__(self, world_map: MaterialMap, params: ProbePhysicsParams) -> None:
+    def __init__(
+        self,
+        world_map: MaterialMap,
+        params: ProbePhysicsParams,
+        instrument: InstrumentParams | None = None,
+        raw_spectra: Mapping[str, RawSpectrum] | None = None,
+        instrument_rng: np.random.Generator | None = None,
+    ) -> None:
         self.map = world_map
         self.params = params
         lib = np.clip(np.array(world_map.spectra, dtype=np.float64), 0.0, None)
@@ -185,6 +209,33 @@ class ProbeSimulator:
         self._unit = np.divide(lib, peak, out=np.zeros_like(lib), where=peak > 0)
         x = world_map.axis.wavenumbers
         self._x = (x - x[0]) / (x[-1] - x[0])
+        self.instrument: InstrumentSimulator | None = None
+        if instrument is not None:
+            rng = np.random.default_rng(0) if instrument_rng is None else instrument_rng
+            self._setup_instrument(instrument, dict(raw_spectra or {}), rng)
+
+    def _setup_instrument(
+        self, prm: InstrumentParams, raw: dict[str, RawSpectrum], rng: np.random.Generator
+    ) -> None:
+        """One instrument source per legend entry with a spectrum (optics go by material name)."""
+        wm = self.map
+        sources: list[tuple[str, np.ndarray, np.ndarray]] = []
+        self._legend_source = np.full(len(wm.materials), -1, dtype=np.intp)
+        for i, m in enumerate(wm.materials):
+            if m.spectrum is None:
+                continue
+            spec = raw.get(m.name) or raw.get(wm.spectrum_names[m.spectrum])
+            if spec is None:
+                sources.append((m.name, wm.axis.wavenumbers, np.asarray(wm.spectra[m.spectrum])))
+            else:
+                sources.append((m.name, spec.wavenumbers, spec.intensity))
+            self._legend_source[i] = len(sources) - 1
+        if not sources:  # no material with a spectrum: nothing will ever be synthesised
+            return
+        self.instrument = InstrumentSimulator(prm, sources, rng)
+        self._pixel_wn = self.instrument.calibration.wavenumbers()
+        # Fail now, naming both ranges, if the library axis is not within the pixels'.
+        to_library_axis(np.zeros(prm.pixels), self._pixel_wn, wm.axis)
 
     def read(
         self,
@@ -209,7 +260,9 @@ class ProbeSimulator:
         has = material >= 0
         has[has] = self._usable[material[has]]
         spectra = np.full((b.size, self.map.axis.n), np.nan)
-        if has.any():
+        if has.any() and self.instrument is not None:
+            spectra[has] = self._instrument_counts(hits.legend[has], rng_true[has], rng)
+        elif has.any():
             spectra[has] = self._counts(material[has], rng_true[has], rng)
         ranges = np.full(b.size, np.nan)
         if with_ranges and hit.any():
@@ -252,6 +305,16 @@ class ProbeSimulator:
         _add_cosmic_rays(electrons, prm, rng)
         counts = np.rint(electrons * prm.adc_gain_counts_per_e)
         return np.clip(counts, 0.0, prm.full_scale_counts)
+
+    def _instrument_counts(
+        self, legend: NDArray, ranges: NDArray, rng: np.random.Generator
+    ) -> NDArray[np.float64]:
+        prm = self.params
+        counts = self.instrument.read(
+            self._legend_source[legend], np.maximum(ranges, prm.min_range_m), prm.exposure, rng,
+            integration_time_s=prm.integration_time_s,
+        )  # fmt: skip
+        return to_library_axis(counts, self._pixel_wn, self.map.axis)
 
     def _check(self, poses, bearings, stamps) -> tuple[NDArray, NDArray, NDArray]:
         p = np.asarray(poses, dtype=np.float64)
