@@ -21,6 +21,9 @@ All eight spectra enter the library as ``spec_0`` .. ``spec_7`` (6 and 7 are use
 ``interp512`` and ``default256`` as published; ``rod`` resampled linearly from the raw Raman
 Open Database files onto the interp512 axis (512 points, 146.7885-1284.808 cm^-1), negative
 values clipped to 0, as the dataset's own interp512 set was made.
+
+The raw ROD files also go into the map folder as its raw spectra (``raw_spectra``), by material
+name (spec_6, spec_7 by spectrum name), for the simulated instrument to start from.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import numpy as np
 from raspectloc_common import _map_io
 from raspectloc_common.errors import MapError
 from raspectloc_common.material_map import Material, MaterialMap
+from raspectloc_common.raw_spectra import RawSpectrum, write_raw_spectra
 from raspectloc_common.spectra import SpectralAxis
 
 log = logging.getLogger(__name__)
@@ -87,7 +91,24 @@ def import_cvssp(src: str | Path, out: str | Path, spectra: str = "interp512") -
         m.width, m.height, res, n_aliased, ANTIALIASED[0], spectra,
     )  # fmt: skip
     m.save(Path(out))
+    write_raw_spectra(out, _raw_rod_spectra(src / "spectra" / "rod", m))
     return MaterialMap.load(out)
+
+
+def _raw_rod_spectra(folder: Path, m: MaterialMap) -> dict[str, RawSpectrum]:
+    """The eight ROD files as raw spectra: by material name where a legend colour uses the
+    spectrum (wall .. plastic), else by spectrum name (spec_6, spec_7)."""
+    by_index = {mat.spectrum: mat.name for mat in m.materials if mat.spectrum is not None}
+    out = {}
+    for i, rid in enumerate(ROD_IDS):
+        path = folder / f"{rid}.txt"
+        wn, values = _read_two_columns(path, delimiter=None)
+        name = by_index.get(i, m.spectrum_names[i])
+        try:
+            out[name] = RawSpectrum(name, wn, values, source=f"Raman Open Database {rid}")
+        except ValueError as err:
+            raise MapError(f"{path}: {err}") from err
+    return out
 
 
 def _classify(rgb: np.ndarray) -> tuple[np.ndarray, int]:

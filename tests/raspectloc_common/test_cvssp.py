@@ -123,3 +123,17 @@ def test_bad_source(tmp_path, cvssp_dataset):
         import_cvssp(cvssp_dataset, tmp_path / "out", spectra="csv")
     with pytest.raises(MapError, match=r"BA00_6.yaml: cannot read"):
         import_cvssp(tmp_path, tmp_path / "out")
+
+
+def test_raw_rod_spectra_are_written_beside_the_library(cvssp_map, cvssp_dataset):
+    from raspectloc_common.cvssp import ROD_IDS
+    from raspectloc_common.raw_spectra import read_raw_spectra
+
+    raw = read_raw_spectra(cvssp_map.source)
+    names = ["wall", "door", "window", "painted wood", "metal", "plastic", "spec_6", "spec_7"]
+    assert list(raw) == names
+    for name, rid in zip(names, ROD_IDS, strict=True):
+        src = np.loadtxt(cvssp_dataset / "spectra" / "rod" / f"{rid}.txt")
+        np.testing.assert_array_equal(raw[name].wavenumbers, src[:, 0])
+        np.testing.assert_array_equal(raw[name].intensity, src[:, 1])
+        assert rid in raw[name].source
