@@ -33,6 +33,12 @@ def _final_errors(truth, params, seeds, rate_hz=50.0):
     return np.array([relative(truth.poses[-1], _run(truth, params, s, rate_hz).poses[-1]) for s in seeds])
 
 
+def _noisy(sigma=0.002, gain=2.0, **kwargs):
+    return dataclasses.replace(
+        CLEAN, travel_noise_per_sqrt_m=sigma, travel_noise_speed_gain_s_per_m=gain, **kwargs
+    )
+
+
 def _straight(distance=10.0, speed=0.5):
     return waypoint_route([[0.0, 0.0], [distance, 0.0]], speed)
 
@@ -118,12 +124,6 @@ def test_slip_events_over_report_distance_where_they_happen():
     assert min(totals) >= 0.0
 
 
-def _noisy(sigma=0.002, gain=2.0, **kwargs):
-    return dataclasses.replace(
-        CLEAN, travel_noise_per_sqrt_m=sigma, travel_noise_speed_gain_s_per_m=gain, **kwargs
-    )
-
-
 def test_speed_dependent_noise_spreads_more_when_driving_faster():
     params, d = _noisy(), 5.0
     stds = {}
@@ -135,13 +135,24 @@ def test_speed_dependent_noise_spreads_more_when_driving_faster():
     assert stds[1.0] / stds[0.2] == pytest.approx((1 + 2.0) / (1 + 0.4), rel=0.25)
 
 
-def test_random_drift_does_not_depend_on_the_output_rate():
-    params = _noisy(0.003, 1.0, slip_rate_per_m=0.2, slip_distance_m=0.1, slip_magnitude=0.2)
+def test_speed_noise_drift_does_not_depend_on_the_output_rate():
+    params = _noisy(0.003, 1.0)
     truth = waypoint_route(LOOP, 0.5)
     slow = _final_errors(truth, params, range(200), rate_hz=50.0)
     fast = _final_errors(truth, params, range(200, 400), rate_hz=100.0)
     np.testing.assert_allclose(fast.std(axis=0), slow.std(axis=0), rtol=0.2)
-    assert fast[:, 2].std() > 0.02  # not trivially small
+    # (A noise std proportional to each step's travel instead would shrink by sqrt(2).)
+    assert fast[:, 2].std() > 0.05  # not trivially small
+
+
+def test_slip_events_do_not_depend_on_the_output_rate():
+    # Events are drawn first, on the slip clock: a seed gives the same slips at any rate.
+    params = dataclasses.replace(CLEAN, slip_rate_per_m=0.3, slip_distance_m=0.1, slip_magnitude=0.2)
+    truth = waypoint_route(LOOP, 0.5)
+    slow = _final_errors(truth, params, range(50), rate_hz=50.0)
+    fast = _final_errors(truth, params, range(50), rate_hz=100.0)
+    assert slow[:, 2].std() > 0.1  # the slips matter
+    assert np.abs(fast - slow)[:, :2].max() < 0.01 and np.abs(fast - slow)[:, 2].max() < 0.005
 
 
 def test_no_drift_while_standing_still():
