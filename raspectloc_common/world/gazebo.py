@@ -208,6 +208,8 @@ def rasterise(polygon: np.ndarray, origin: tuple[float, float], resolution: floa
     line = _centre_line(poly, resolution)
     if line is not None:
         cells = np.floor((line - o) / resolution).astype(int)
+        step = np.all(np.diff(cells, axis=0) != 0, axis=1)  # diagonal steps: add the corner cell
+        cells = np.vstack([cells, np.column_stack([cells[1:, 0][step], cells[:-1, 1][step]])])
         ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
         rows.append(cells[ok, 1])
         cols.append(cells[ok, 0])

@@ -44,9 +44,9 @@ class RegistrationParams:
     """Coarse grid step in yaw [deg]."""
     truncate_m: float = 0.5
     """Distances above this count as this (robust cost) [m]."""
-    max_points: int = 20000
+    max_points: int = 10000
     """Points used by the refinement (a seeded subsample beyond this)."""
-    coarse_points: int = 2000
+    coarse_points: int = 1000
     """Points used by the coarse grid search."""
     min_inside: float = 0.2
     """Least fraction of points inside the map after the transform, else ``MapError``."""
@@ -127,17 +127,20 @@ def register(
     best = _grid_search(coarse, centre, field, grid, params)
     trunc = params.truncate_m
 
-    def cost(v: np.ndarray) -> float:
-        d, inside = _distances(_move(fine, centre, v), field, grid)
+    def cost(v: np.ndarray, sample: np.ndarray) -> float:
+        d, inside = _distances(_move(sample, centre, v), field, grid)
         return float(np.where(inside, np.minimum(d, trunc), trunc).mean())
 
     step = np.array([params.step_m, params.step_m, np.radians(params.step_deg)])
-    results = []
-    for v0 in best:
-        simplex = np.vstack([v0, v0 + np.diag(step)])
-        results.append(minimize(cost, v0, method="Nelder-Mead",
-                                options={"initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-7}))  # fmt: skip
-    v = min(results, key=lambda r: r.fun).x
+
+    def polish(v0: np.ndarray, sample: np.ndarray, scale: float):
+        simplex = np.vstack([v0, v0 + np.diag(step * scale)])
+        return minimize(cost, v0, args=(sample,), method="Nelder-Mead",
+                        options={"initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-7})  # fmt: skip
+
+    # the grid's best cells polished on the coarse sample, the best of them on the fine one
+    v = min((polish(v0, coarse, 1.0) for v0 in best), key=lambda r: r.fun).x
+    v = polish(v, fine, 0.25).x
     yaw = float(v[2])
     c, s = np.cos(yaw), np.sin(yaw)
     rot_c = np.array([c * centre[0] - s * centre[1], s * centre[0] + c * centre[1]])
