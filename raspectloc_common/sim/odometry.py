@@ -1,5 +1,12 @@
 """Simulated wheel odometry: a noisy, drifting copy of a ground-truth trajectory.
 
+Two models (``SimOdometryParams.model``): ``segment`` (this module, below: rate-independent
+noise of the odometry motion model's form, the paper preset's idealisation) and ``wheel``
+(``wheel_odometry``: differential-drive encoders on wheels whose radii and track differ from
+the nominal ones, slip and speed-dependent noise). The per-segment noise is Thrun's
+``sample_motion_model_odometry`` in the variance form, written here again: the simulator
+imports nothing of the filter (``raspectloc_common.mcl``) it is used to test.
+
 Rate independence. The variance form of the motion model charges ``alpha * delta^2`` per
 increment, so applying it to every small step of a 30 Hz truth would give a drift that shrinks
 as the rate grows (N steps of size D/N accrue variance alpha D^2 / N). Instead the truth is cut

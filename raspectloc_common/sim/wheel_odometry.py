@@ -59,7 +59,8 @@ __all__ = ["WheelOdometryParams", "simulate_wheel_odometry"]
 @dataclass(frozen=True)
 class WheelOdometryParams:
     """A differential-drive robot's wheels and encoders, true versus nominal (defaults: a
-    TurtleBot3-like base, uncalibrated: +0.6 % / +0.5 % radii, +2 % track, rare slips)."""
+    TurtleBot3-like base, uncalibrated: +0.6 % / +0.5 % radii, +2 % track, a 3 cm slip of 20 %
+    every 20 m, 0.15 % travel noise per sqrt(m) at 0.5 m/s)."""
 
     wheel_radius_m: float = 0.033
     """Nominal wheel radius r [m], what the odometry integrates with (TurtleBot3: 0.033)."""
@@ -73,11 +74,11 @@ class WheelOdometryParams:
     """Fractional right radius error: true radius = nominal * (1 + error)."""
     track_width_error: float = 0.02
     """Fractional track error: true track = nominal * (1 + error) (contact patch uncertainty)."""
-    slip_rate_per_m: float = 0.02
+    slip_rate_per_m: float = 0.05
     """Slip events per metre of the slip clock (mean of the wheels' |travel|) [1/m]."""
-    slip_distance_m: float = 0.1
+    slip_distance_m: float = 0.03
     """Length of one slip event, measured on the slip clock [m]."""
-    slip_magnitude: float = 0.3
+    slip_magnitude: float = 0.2
     """While slipping, the wheel's encoder turns (1 + magnitude) times the ground travel."""
     travel_noise_per_sqrt_m: float = 0.001
     """Wheel travel noise std per sqrt(metre) of that wheel's travel at low speed [m/sqrt(m)]."""
