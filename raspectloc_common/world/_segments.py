@@ -5,7 +5,8 @@ runs: a cell belongs to a horizontal run when its horizontal extent of contiguou
 least its vertical one (else to a vertical run); runs are the 8-connected components of each
 class, and a run longer than ``segment_length_m`` along its axis is cut into equal pieces. Every
 wall cell belongs to exactly one segment, so a segment is a stretch of wall, never one cell of
-salt noise. ``components`` labels 8-connected pieces; ``principal_extents`` measures a piece
+salt noise. ``touches_other`` finds the cells of a segment that hold it to another obstacle.
+``components`` labels 8-connected pieces; ``principal_extents`` measures a piece
 along its principal axes; ``footprint`` rasterises a box or cylinder.
 """
 
@@ -138,3 +139,16 @@ def footprint(
     if rows.min() < 0 or cols.min() < 0 or rows.max() >= h or cols.max() >= w:
         return None
     return rows, cols
+
+
+def touches_other(rows: NDArray, cols: NDArray, occ: NDArray, seg_id: NDArray, i: int) -> NDArray:
+    """bool per cell: a 4-neighbour is an obstacle that is not segment ``i``."""
+    h, w = occ.shape
+    out = np.zeros(len(rows), dtype=bool)
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        r, c = rows + dr, cols + dc
+        ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        hit = np.zeros(len(rows), dtype=bool)
+        hit[ok] = occ[r[ok], c[ok]] & (seg_id[r[ok], c[ok]] != i)
+        out |= hit
+    return out

@@ -308,7 +308,7 @@ def _perturb_walls(grid: MaterialMap, lid: NDArray, walls: list[int], forbidden:
     kept = np.zeros(lid.shape, dtype=bool)
     for i in shifts:  # vacate, except cells that hold the wall to another obstacle
         s = segs[i]
-        keep = _touches_other(s.rows, s.cols, occ, seg_id, i)
+        keep = _segments.touches_other(s.rows, s.cols, occ, seg_id, i)
         kept[s.rows[keep], s.cols[keep]] = True
         lid[s.rows[~keep], s.cols[~keep]] = -1
     for i, s in enumerate(segs):
@@ -322,19 +322,6 @@ def _perturb_walls(grid: MaterialMap, lid: NDArray, walls: list[int], forbidden:
         lid[r[put], c[put]] = final[i]
     return {"total": n, "mislabelled": n_mis, "cells": cells_mis, "offset": len(shifts),
             "blocked": blocked}  # fmt: skip
-
-
-def _touches_other(rows: NDArray, cols: NDArray, occ: NDArray, seg_id: NDArray, i: int) -> NDArray:
-    """bool per cell: a 4-neighbour is an obstacle that is not segment ``i``."""
-    h, w = occ.shape
-    out = np.zeros(len(rows), dtype=bool)
-    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        r, c = rows + dr, cols + dc
-        ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-        hit = np.zeros(len(rows), dtype=bool)
-        hit[ok] = occ[r[ok], c[ok]] & (seg_id[r[ok], c[ok]] != i)
-        out |= hit
-    return out
 
 
 def _move_furniture(grid: MaterialMap, lid: NDArray, extra: NDArray, walls: list[int],
