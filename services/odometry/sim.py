@@ -8,6 +8,13 @@ odometry samples up to T plus the next one (the offline path feeds the filter th
 odometry up to a scan's end plus one sample), so odometry always reaches the localiser before
 a scan that needs it.
 
+Lidar: when the preset's lidar is enabled, the scenario's lidar scan i (stamp ``lidar_stamps[i]``,
+cast in the world from the true pose) is published as a ``LidarScan`` on ``lidar/scan`` before
+the first tick T >= its stamp, like the truth: ticks are not added for the lidar, so a scan goes
+out at most one odometry period after its stamp (several at one tick if the lidar is faster
+than the odometry). Header: stamp = the scan's acquisition time, frame = the lidar's frame;
+mount = the preset's lidar mount, sensor_id ``"sim-lidar"``, range limits from the preset.
+
 Pacing: tick T is published at wall time ``start + (T - T0) / speed``. In lock-step mode the
 clock moreover only advances past scan i's last stamp once the localiser's Diagnostics on
 ``loc/diagnostics`` report ``scans_processed >= i`` (service_contract.md); while it waits it
@@ -25,7 +32,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,14 +40,24 @@ import numpy as np
 from raspectloc_common import keys
 from raspectloc_common.bus import Bus
 from raspectloc_common.errors import DriverError
-from raspectloc_common.messages import Clock, Diagnostics, Header, Odometry, Pose2D, Truth
+from raspectloc_common.messages import (
+    Clock,
+    Diagnostics,
+    Header,
+    LidarScan,
+    Odometry,
+    Pose2D,
+    Truth,
+)
 from raspectloc_common.sim.spec import ScenarioSpec
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Progress", "SimPlan", "SimSource", "SimSourceParams", "plan", "to_ns"]
+__all__ = ["LIDAR_SENSOR_ID", "Progress", "SimPlan", "SimSource", "SimSourceParams", "plan", "to_ns"]
 
 _REPUBLISH_S = 0.5
+LIDAR_SENSOR_ID = "sim-lidar"
+"""``sensor_id`` of the simulated lidar's scans."""
 PROCESSED_COUNTER = "scans_processed"
 TICK_EVERY_S = 0.5
 """Longest wait between two ticks of the service's loop watchdog [s] (well under its stall_s)."""
@@ -121,7 +138,8 @@ class SimPlan:
 
     ticks (K,); odom_upto (K,): odometry samples [0, odom_upto[k]) are out before tick k;
     truth_upto (K,) likewise; need_processed (K,): lock-step requires scans_processed >= this
-    before tick k (-1 = nothing); odom_ns (N,), truth_ns (M,), scan_end_ns (S,).
+    before tick k (-1 = nothing); odom_ns (N,), truth_ns (M,), scan_end_ns (S,);
+    lidar_upto (K,): lidar scans [0, lidar_upto[k]) are out before tick k; lidar_ns (L,).
     """
 
     ticks: np.ndarray
@@ -131,18 +149,24 @@ class SimPlan:
     odom_ns: np.ndarray
     truth_ns: np.ndarray
     scan_end_ns: np.ndarray
+    lidar_upto: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    lidar_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
-def plan(odom_stamps: Any, truth_stamps: Any, scan_ends: Any) -> SimPlan:
-    """The tick plan for odometry (N,), truth (M,) and scan-end (S,) stamps [s]."""
+def plan(odom_stamps: Any, truth_stamps: Any, scan_ends: Any, lidar_stamps: Any = ()) -> SimPlan:
+    """The tick plan for odometry (N,), truth (M,), scan-end (S,) and lidar (L,) stamps [s]."""
     odom_ns, truth_ns, end_ns = to_ns(odom_stamps), to_ns(truth_stamps), to_ns(scan_ends)
+    lidar_ns = to_ns(lidar_stamps).reshape(-1)
     t0, t1 = truth_ns[0], truth_ns[-1]
     ticks = np.unique(np.concatenate([odom_ns, end_ns, truth_ns[-1:]]))
     ticks = ticks[(ticks >= t0) & (ticks <= t1)]
     odom_upto = np.minimum(np.searchsorted(odom_ns, ticks, side="right") + 1, odom_ns.size)
     truth_upto = np.searchsorted(truth_ns, ticks, side="right")
     need = np.searchsorted(end_ns, ticks, side="left") - 1
-    return SimPlan(ticks, odom_upto, truth_upto, need, odom_ns, truth_ns, end_ns)
+    lidar_upto = np.searchsorted(lidar_ns, ticks, side="right")
+    return SimPlan(
+        ticks, odom_upto, truth_upto, need, odom_ns, truth_ns, end_ns, lidar_upto, lidar_ns
+    )
 
 
 class Progress:
@@ -179,7 +203,9 @@ class SimSource:
         self.scenario = params.build()
         self.params = params
         sc = self.scenario
-        self.plan = plan(sc.odometry.stamps, sc.truth.stamps, sc.schedule.stamps.max(axis=1))
+        self.plan = plan(
+            sc.odometry.stamps, sc.truth.stamps, sc.schedule.stamps.max(axis=1), sc.lidar_stamps
+        )
         self.progress = Progress(params.lockstep_service)
         self._clock_seq = 0
         self._offset_ns = 0  # added to every published stamp (time_base "wall")
@@ -206,7 +232,7 @@ class SimSource:
         anchor = (time.monotonic(), int(p.ticks[0]))
         if prm.time_base == "wall":
             self._offset_ns = time.time_ns() - int(p.ticks[0])
-        sent_odom = sent_truth = 0
+        sent_odom = sent_truth = sent_lidar = 0
         for k, tick_ns in enumerate(p.ticks.tolist()):
             if prm.lockstep and p.need_processed[k] > self.progress.processed:
                 if not self._hold(bus, int(p.need_processed[k]), stop, block, watchdog_tick):
@@ -217,6 +243,8 @@ class SimSource:
                 return
             sent_truth = self._truth(bus, sent_truth, int(p.truth_upto[k]), block)
             sent_odom = self._odometry(bus, sent_odom, int(p.odom_upto[k]), block)
+            if p.lidar_ns.size:
+                sent_lidar = self._lidar(bus, sent_lidar, int(p.lidar_upto[k]), block)
             self._clock(bus, tick_ns, block)
         log.info("route finished at sim time %.3f s", p.ticks[-1] * 1e-9)
         if prm.lockstep and not self._hold(
@@ -276,6 +304,22 @@ class SimSource:
         for j in range(lo, hi):
             header = Header(seq=j, stamp_ns=int(stamps[j]) + self._offset_ns, frame="odom")
             bus.publish(keys.ODOM, Odometry(header=header, pose=Pose2D(*poses[j])), block=block)
+        return max(lo, hi)
+
+    def _lidar(self, bus: Bus, lo: int, hi: int, block: bool) -> int:
+        """Synthesise and publish lidar scans [lo, hi); the next index to send."""
+        prm = self.scenario.preset.lidar
+        mount = Pose2D(*prm.mount)
+        for i in range(lo, hi):
+            scan = self.scenario.lidar_scan(i)
+            header = Header(
+                seq=i, stamp_ns=int(self.plan.lidar_ns[i]) + self._offset_ns, frame=prm.frame
+            )
+            msg = LidarScan(
+                header=header, angles=scan.angles, ranges=scan.ranges, range_min=prm.range_min_m,
+                range_max=prm.max_range_m, mount=mount, sensor_id=LIDAR_SENSOR_ID,
+            )  # fmt: skip
+            bus.publish(keys.LIDAR_SCAN, msg, block=block)
         return max(lo, hi)
 
     def _clock(self, bus: Bus, tick: int, block: bool, repeat: bool = False) -> None:
