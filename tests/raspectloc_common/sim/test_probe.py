@@ -213,3 +213,51 @@ def test_read_rejects_bad_shapes():
         sim.read(np.zeros((2, 3)), np.zeros(3), rng)
     with pytest.raises(ValueError, match="finite"):
         sim.read(np.full((1, 3), np.nan), np.zeros(1), rng)
+
+
+# ---- instrument path ------------------------------------------------------------------------
+def _instrument_sim(raw=None, seed=0, **kwargs):
+    from raspectloc_common.sim.instrument import InstrumentParams
+
+    inst = InstrumentParams(**kwargs)
+    return ProbeSimulator(tiny_map(), ProbePhysicsParams(), inst, raw, np.random.default_rng(seed))
+
+
+def test_instrument_path_keeps_the_library_axis_and_has_spectrum():
+    poses = np.array([[1.05, 1.05, 0.0]] * 4)
+    bearings = [EAST, SOUTH, NORTH, WEST]
+    lib = _read(ProbePhysicsParams(), poses, bearings, with_ranges=True)
+    r = _instrument_sim().read(poses, np.array(bearings), np.random.default_rng(0), True)
+    assert r.axis.same_as(AXIS) and r.spectra.shape == (4, AXIS.n)
+    np.testing.assert_array_equal(r.has_spectrum, lib.has_spectrum)
+    np.testing.assert_array_equal(r.truth_material, lib.truth_material)
+    assert np.all(np.isfinite(r.spectra[:2])) and np.all(np.isnan(r.spectra[2:]))
+    # Material A's library peak (500 cm^-1) is where the instrument's converted peak is.
+    x = AXIS.wavenumbers
+    assert abs(x[np.argmax(r.spectra[0])] - 500.0) < 15.0
+
+
+def test_instrument_path_uses_the_raw_spectrum_by_material_name():
+    from raspectloc_common.raw_spectra import RawSpectrum
+
+    fine = np.arange(90.0, 1310.0, 0.5)
+    raw = {"A": RawSpectrum("A", fine, np.exp(-0.5 * ((fine - 700.0) / 1.0) ** 2))}
+    n = 50
+    poses, bearings = _repeat([2.0, 1.05, 0.0], EAST, n)
+    sim = _instrument_sim(raw, cosmic_ray_rate=0.0)
+    mean = sim.read(poses, bearings, np.random.default_rng(3)).spectra.mean(axis=0)
+    assert abs(AXIS.wavenumbers[np.argmax(mean)] - 700.0) < 10.0
+    # Range dependence as on the library path: 1/r^2.
+    near = sim.read(*_repeat([2.5, 1.05, 0.0], EAST, n), np.random.default_rng(4)).spectra
+    assert near.max(axis=1).mean() / mean.max() == pytest.approx(4.0, rel=0.1)
+
+
+def test_instrument_default_is_the_library_path_and_axis_must_fit():
+    poses, bearings = _repeat([1.05, 1.05, 0.0], EAST, 5)
+    a = ProbeSimulator(tiny_map(), QUIET).read(poses, bearings, np.random.default_rng(1))
+    b = ProbeSimulator(tiny_map(), QUIET, None, None, None).read(
+        poses, bearings, np.random.default_rng(1)
+    )
+    np.testing.assert_array_equal(a.spectra, b.spectra)
+    with pytest.raises(ValueError, match="axis: library range 100..1300 cm"):
+        _instrument_sim(wavelength_coeffs=(800.0, 0.05, 0.0, 0.0))
