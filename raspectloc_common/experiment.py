@@ -148,14 +148,16 @@ def run_scenario(
         raise TrajectoryError(f"{truth.name}: the robot never moved enough for a filter update")
     estimate = Trajectory(np.array(stamps), np.array(poses), f"estimate({truth.name})")
     errors = np.hypot(*(estimate.poses[:, :2] - truth.interpolate(estimate.stamps).poses[:, :2]).T)
+    scenario_report = scenario.report()
     report = {
         "software": {"raspectloc": __version__},
         "seed": seed,
         "truth": {"name": truth.name, "poses": len(truth), "duration_s": truth.duration,
                   "path_length_m": truth.path_length()},
         "map": str(scenario.map.source) if scenario.map.source else None,
-        "preset": scenario.preset.report(),
-        "scenario": scenario.report(),
+        # The full resolved preset, with the world it ran in (a run input, not a preset field).
+        "preset": {**scenario.preset.report(), "world": scenario_report["world"]},
+        "scenario": scenario_report,
         "filter": to_mapping(params),
         "preprocessing": to_mapping(preprocessing),
         "init": {"mode": "global" if init.sigma is None else "gaussian",

@@ -27,7 +27,9 @@ class ScenarioSpec:
     """What a simulated run is made of (the same values in every service that simulates it)."""
 
     map: str = "maps/hotel"
-    """Material map folder (relative to the working directory)."""
+    """Material map folder (relative to the working directory): what the filter believes."""
+    world: str = ""
+    """World folder the simulator casts rays in (raspectloc world ...); empty: the map itself."""
     route: RouteParams | None = None
     """The truth route (required): ``tum: FILE`` or ``waypoints`` with ``speed_m_s``."""
     preset: str = "paper"
@@ -52,10 +54,35 @@ class ScenarioSpec:
 
         assert self.route is not None  # checked in __post_init__
         grid_map = MaterialMap.load(self.map)
+        world = MaterialMap.load(self.world) if self.world else None
         truth = load_route(self.route)
         check_truth(truth, grid_map, self.route.tum or "route.waypoints")
+        if world is not None:
+            check_world(world, grid_map, self.world)
         return Scenario.build(
-            grid_map, truth, load_preset(self.preset), self.seed, self.with_ranges
+            grid_map, truth, load_preset(self.preset), self.seed, self.with_ranges, world
+        )
+
+
+def check_world(world: MaterialMap, grid_map: MaterialMap, source: str) -> None:
+    """A world must share the map's spectral axis and overlap its extent (MapError otherwise)."""
+    from raspectloc_common.errors import MapError
+
+    if not world.axis.same_as(grid_map.axis):
+        raise MapError(
+            f"{source}: the world's spectral axis ({world.axis.n} points, {world.axis.min:g}-"
+            f"{world.axis.max:g} cm^-1) differs from the map's ({grid_map.axis.n} points, "
+            f"{grid_map.axis.min:g}-{grid_map.axis.max:g}): make the world from this map"
+        )
+    wx0, wy0 = world.origin[:2]
+    wx1, wy1 = wx0 + world.width * world.resolution, wy0 + world.height * world.resolution
+    mx0, my0 = grid_map.origin[:2]
+    mx1, my1 = mx0 + grid_map.width * grid_map.resolution, my0 + grid_map.height * grid_map.resolution
+    overlap = max(0.0, min(wx1, mx1) - max(wx0, mx0)) * max(0.0, min(wy1, my1) - max(wy0, my0))
+    if overlap < 0.5 * (mx1 - mx0) * (my1 - my0):
+        raise MapError(
+            f"{source}: the world covers x {wx0:g}..{wx1:g}, y {wy0:g}..{wy1:g} m, which overlaps "
+            f"less than half of the map's x {mx0:g}..{mx1:g}, y {my0:g}..{my1:g} m: wrong frame?"
         )
 
 

@@ -50,11 +50,8 @@ class SimProbeDriver:
     """The simulated probe (see the module docstring). Build it from ``SimProbeParams``."""
 
     def __init__(self, params: SimProbeParams, context: DriverContext) -> None:
-        # Imported here: the simulation pulls in the map and ray-casting code, which a real
-        # probe's install does not need (scipy is used by them only when present).
-        from raspectloc_common.sim.scenario import Scenario
-
-        self._scenario_cls = Scenario
+        # params.build() imports the simulation (map and ray-casting code) only now: a real
+        # probe's install does not need it (scipy is used by them only when present).
         self._base = params.build()
         preset = self._base.preset
         self._scenario = self._base
@@ -135,12 +132,7 @@ class SimProbeDriver:
         elif self._scenario is not None:  # laser off: keep the last power; spectra are dropped
             probe = replace(probe, laser_power_w=self._scenario.preset.probe.laser_power_w)
         probe = replace(probe, integration_time_s=settings.integration_time_s)
-        if probe == base.preset.probe:
-            return base
-        return self._scenario_cls(
-            replace(base.preset, probe=probe), base.seed, base.with_ranges, base.truth,
-            base.map, base.world_map, base.clutter, base.odometry, base.schedule,
-        )  # fmt: skip
+        return base.with_probe(probe)
 
     def read(self, timeout_s: float) -> ScanChunk | None:
         if self._closed or self.finished:
@@ -174,7 +166,8 @@ class SimProbeDriver:
             # ADC counts are whole numbers up to full scale: float32 holds them exactly and
             # halves the payload (and the recordings; benchmarks/reports/2026-12-14-replay.md).
             spectra = spectra.astype(np.float32)
-        stamps = self._stamps_ns[i, lo:hi]
+        # The probe's own clock (the preset's clock offset and drift), not the release times.
+        stamps = to_ns(readings.stamps[lo:hi])
         return ProbeScan(
             header=Header(seq=0, stamp_ns=int(stamps[-1]), frame="robot"),
             stamps_ns=stamps,

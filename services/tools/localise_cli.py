@@ -2,8 +2,11 @@
 
 With --truth: simulates odometry and probe readings along a ground-truth trajectory (TUM)
 with a named preset, runs the particle filter, writes the estimate at every filter update
-(TUM) and a JSON report: the preset's and the filter's parameters, ATE/RPE against the truth,
-the update count, and the filter's own wall time apart from the simulation's.
+(TUM) and a JSON report: the full resolved preset (with the world), the filter's parameters,
+ATE/RPE against the truth, the update count, and the filter's own wall time apart from the
+simulation's. The simulator casts its rays in --world (a world folder from `raspectloc world`)
+when given, else in the map itself: then the world IS the map, a self-consistent simulation
+whose accuracy says little about a real robot (reports label it `world_is_map: true`).
 
 With --recording IN.mcap: runs the same engine over the recording's odom and probe/scan
 messages (scored against its sim/truth when it has one; start with --init-pose, --init-sigma
@@ -35,7 +38,14 @@ from services.tools._progress import progress_reporter
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from raspectloc_common.sim.presets import preset_names
 
-    parser.add_argument("--map", required=True, type=Path, help="material map folder")
+    parser.add_argument(
+        "--map", required=True, type=Path, help="material map folder: what the filter believes"
+    )
+    parser.add_argument(
+        "--world", type=Path,
+        help="with --truth: the world folder the simulator casts rays in (raspectloc world "
+        "import-gazebo / perturb); default: the map itself (a self-consistent simulation)",
+    )  # fmt: skip
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument(
         "--truth", type=Path, help="ground-truth trajectory (TUM) to simulate along"
@@ -107,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from raspectloc_common.sim.presets import load_preset
     from raspectloc_common.sim.scenario import Scenario
-    from raspectloc_common.sim.spec import check_truth
+    from raspectloc_common.sim.spec import check_truth, check_world
     from raspectloc_common.trajectory import read_tum, write_tum
 
     if args.particles < 1:
@@ -116,16 +126,24 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
     grid_map = MaterialMap.load(args.map)
     if args.recording is not None:
+        if args.world is not None:
+            raise ConfigError("--world: only with --truth (a recording already holds its readings)")
         return _run_recording(args, grid_map)
     truth = read_tum(args.truth)
     check_truth(truth, grid_map, str(args.truth))
+    world = None
+    if args.world is not None:
+        world = MaterialMap.load(args.world)
+        check_world(world, grid_map, str(args.world))
     preset = load_preset(args.preset)
     overrides = _filter_overrides(args)
     params = filter_params_for(preset, **overrides)
     preprocessing = _preprocessing(args)
     with_ranges = args.ranges or params.uses_range
     t0 = time.perf_counter()
-    scenario = Scenario.build(grid_map, truth, preset, args.seed, with_ranges=with_ranges)
+    scenario = Scenario.build(
+        grid_map, truth, preset, args.seed, with_ranges=with_ranges, world=world
+    )
     build_s = time.perf_counter() - t0
     init = InitialPose(sigma=None if args.init == "global" else tuple(args.init_sigma))
     with progress_reporter("localising", enabled=not args.quiet) as progress:

@@ -1,7 +1,12 @@
-# The RaSpectLoc paper's setting (Thirgood et al., IROS 2023): a full-circle sweep of 361
-# bearings at 1 degree, 12 m range, typical wheel odometry.
-description: "paper: 361 bearings at 1 deg, 12 m range, wheel odometry drift"
+# The RaSpectLoc paper's setting (Thirgood et al., IROS 2023), an IDEALISATION: a full-circle
+# sweep of 361 bearings at 1 degree, 12 m range, all 361 spectra at once five times a second
+# (no instrument reads 1,805 spectra of 10 ms per second), observed spectra drawn from the map's
+# own library (spectra: library), odometry noise of the same form as the filter's motion model.
+# Kept so that today's numbers stay comparable; `field` is the realistic robot.
+description: "paper (idealised): 361 bearings at 1 deg in one instant at 5 Hz, 12 m range, library spectra"
+spectra: library
 scan:
+  timing: idealised              # all readings of a sweep at the scan stamp, at any rate
   mode: sweep
   bearings: 361
   bearing_start_deg: -180.0

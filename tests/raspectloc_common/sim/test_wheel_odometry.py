@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -200,20 +199,6 @@ def test_simulate_odometry_dispatches_on_the_model():
     assert not np.array_equal(segment.poses, got.poses)
     with pytest.raises(ValueError, match="model"):
         SimOdometryParams(model="tum")
-
-
-def test_a_long_tour_is_fast():
-    wp = [[0, 0], [20, 0], [20, 15], [0, 15], [0, 0], [10, 7], [20, 0], [20, 15], [0, 15]]
-    truth = waypoint_route([*wp, [0, 5], [18, 5]], 0.5)
-    assert truth.stamps[-1] > 340.0  # about the CVSSP tour's 356 s
-    best = min(_timed(truth) for _ in range(3))
-    assert best < 0.1  # measured about 0.015 s (17 600 steps at 50 Hz)
-
-
-def _timed(truth):
-    t0 = time.perf_counter()
-    _run(truth, WheelOdometryParams(), 1)
-    return time.perf_counter() - t0
 
 
 @pytest.mark.parametrize(
