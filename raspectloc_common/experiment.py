@@ -115,7 +115,8 @@ def run_scenario(
     fed = 0
     total = len(schedule)
     for i in range(total):
-        t_end = float(schedule.stamps[i].max())
+        # The readings carry the probe's clock, which may run ahead of the odometry's.
+        t_end = float(scenario.probe_stamps(i).max())
         upto = min(int(np.searchsorted(odom.stamps, t_end, side="right")) + 1, len(odom))
         if upto > fed:
             mcl.add_odometry(odom.stamps[fed:upto], odom.poses[fed:upto])

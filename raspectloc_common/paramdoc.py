@@ -27,10 +27,20 @@ COMPONENTS: tuple[tuple[str, str], ...] = (
     ("raspectloc_common.spectra", "PreprocessingParams"),
     ("raspectloc_common.spectra", "BaselineParams"),
     ("raspectloc_common.spectra", "DespikeParams"),
+    ("raspectloc_common.sim.presets", "SimPreset"),
     ("raspectloc_common.sim.presets", "ScanParams"),
     ("raspectloc_common.sim.probe", "ProbePhysicsParams"),
+    ("raspectloc_common.sim.probe", "FluorescenceParams"),
+    ("raspectloc_common.sim.instrument", "InstrumentParams"),
+    ("raspectloc_common.sim.instrument", "ResponseParams"),
+    ("raspectloc_common.sim.instrument", "MaterialOptics"),
+    ("raspectloc_common.sim.presets", "ProbeClockParams"),
+    ("raspectloc_common.sim.presets", "MountParams"),
     ("raspectloc_common.sim.odometry", "SimOdometryParams"),
+    ("raspectloc_common.sim.wheel_odometry", "WheelOdometryParams"),
+    ("raspectloc_common.sim.lidar", "LidarParams"),
     ("raspectloc_common.sim.clutter", "ClutterParams"),
+    ("raspectloc_common.world.perturb", "PerturbParams"),
 )
 
 

@@ -38,8 +38,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import fftconvolve
-from scipy.special import voigt_profile
 
 from raspectloc_common.pixel_axis import PixelCalibration
 from raspectloc_common.raw_spectra import RawSpectrum
@@ -369,6 +367,8 @@ def _kernel(params: InstrumentParams, dx: float) -> NDArray[np.float64]:
     f_g = math.sqrt(max((f - 0.5346 * f_l) ** 2 - 0.2166 * f_l**2, 0.0))
     half = 5.0 * f + 50.0 * f_l  # Lorentz tails: beyond 50 FWHM they hold < 0.7 % of the area
     x = np.arange(-math.ceil(half / dx), math.ceil(half / dx) + 1) * dx
+    from scipy.special import voigt_profile  # lazy: a probe board's install has no scipy
+
     return voigt_profile(x, f_g * _FWHM_TO_SIGMA, f_l / 2.0) * dx
 
 
@@ -380,6 +380,8 @@ def _line_broadened(src: RawSpectrum, at: NDArray, params: InstrumentParams) -> 
     pad = (kernel.size // 2) * dx
     grid = np.arange(wn[0] - pad, wn[-1] + pad + dx / 2, dx)
     fine = np.interp(grid, wn, y, left=0.0, right=0.0)
+    from scipy.signal import fftconvolve  # lazy, as above
+
     conv = np.clip(fftconvolve(fine, kernel, mode="same"), 0.0, None)  # FFT round-off < 0
     return np.interp(at, grid, conv, left=0.0, right=0.0)
 

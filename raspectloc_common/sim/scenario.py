@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from raspectloc_common.errors import ConfigError
 from raspectloc_common.geometry import compose, interpolate_poses, relative, wrap_angle
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.sim.clutter import ClutterObstacle, place_clutter
@@ -169,10 +170,16 @@ class Scenario:
         self.world = world
         self.raw_spectra = dict(raw_spectra or {})
         if preset.spectra == "instrument":
-            self._probe = ProbeSimulator(
-                world_map, preset.probe, instrument=preset.instrument,
-                raw_spectra=self.raw_spectra, instrument_rng=_rng(seed, _INSTRUMENT),
-            )  # fmt: skip
+            try:
+                self._probe = ProbeSimulator(
+                    world_map, preset.probe, instrument=preset.instrument,
+                    raw_spectra=self.raw_spectra, instrument_rng=_rng(seed, _INSTRUMENT),
+                )  # fmt: skip
+            except ValueError as err:
+                raise ConfigError(
+                    f"preset {preset.name}: instrument: {err} (the instrument's pixel axis, "
+                    "instrument.wavelength_coeffs, must cover the world's library axis)"
+                ) from err
         else:
             self._probe = ProbeSimulator(world_map, preset.probe)
         t0 = float(truth.stamps[0])
@@ -299,7 +306,7 @@ class Scenario:
         mount = self.preset.mount
         if any(mount.actual):
             poses = compose(poses, np.asarray(mount.actual))
-        reported = probe_clock(self.preset.clock, stamps, self._t_start)
+        reported = self.probe_stamps(i)
         readings = self._probe.read(
             poses, motor, _rng(self.seed, _PROBE, i), self.with_ranges, reported
         )
@@ -307,6 +314,10 @@ class Scenario:
             # The ray followed the true mount; the robot reports bearings against the nominal one.
             readings = replace(readings, bearings=wrap_angle(motor + mount.nominal[2]))
         return readings
+
+    def probe_stamps(self, i: int) -> NDArray[np.float64]:
+        """Scan ``i``'s reading stamps in the probe's clock (what its readings carry) [s]."""
+        return probe_clock(self.preset.clock, self.schedule.stamps[int(i)], self._t_start)
 
     def lidar_scan(self, i: int) -> LidarReadings:
         """Lidar scan ``i`` (0 <= i < len(lidar_stamps)), cast in the world; repeatable."""

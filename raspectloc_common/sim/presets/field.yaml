@@ -30,6 +30,7 @@ mount:
 instrument:
   pixels: 1024
   laser_nm: 785.0
+  wavelength_coeffs: [788.0933, 0.12532, -2.0e-6, 0.0]   # 50-1800 cm^-1: covers both maps' libraries
   line_shape: voigt
   line_fwhm_cm: 6.0
   lorentz_fraction: 0.3
@@ -42,24 +43,26 @@ instrument:
   adc_gain_counts_per_e: 0.3
   full_scale_counts: 65535.0
   cosmic_ray_rate: 0.02
-  # Relative Raman cross-sections (40x between the weakest and the strongest scatterer) and
-  # fluorescence relative to each material's own Raman peak, drawn per reading. Names of the
-  # CVSSP map (wall, door, window, painted wood, metal, plastic) and of the hotel map.
+  # Relative Raman cross-sections (25x between the weakest and the strongest scatterer) and
+  # fluorescence relative to each material's own Raman peak, drawn per reading (at least as
+  # strong as the Raman peak for door, painted wood, painted wall and wood). Names of the CVSSP
+  # map (wall, door, window, painted wood, metal, plastic) and of the hotel map.
   materials:
-    - {name: wall, cross_section: 1.0, fluorescence: [0.2, 0.8]}
-    - {name: door, cross_section: 0.3, fluorescence: [1.0, 2.5]}          # plywood: lignin
-    - {name: window, cross_section: 0.1, fluorescence: [0.0, 0.3]}        # glass: weak
-    - {name: painted wood, cross_section: 0.5, fluorescence: [1.0, 3.0]}  # paint binders
-    - {name: metal, cross_section: 0.05, fluorescence: [0.0, 0.2]}        # oxide layer only
-    - {name: plastic, cross_section: 2.0, fluorescence: [0.3, 1.0]}
-    - {name: painted wall, cross_section: 1.0, fluorescence: [0.5, 1.5]}
-    - {name: plaster, cross_section: 0.5, fluorescence: [0.1, 0.5]}
-    - {name: concrete, cross_section: 0.3, fluorescence: [0.2, 0.8]}
-    - {name: wood, cross_section: 0.3, fluorescence: [1.0, 3.0]}
-    - {name: pvc, cross_section: 1.0, fluorescence: [0.2, 0.6]}
-    - {name: polyethylene, cross_section: 1.5, fluorescence: [0.1, 0.4]}
-    - {name: polystyrene, cross_section: 2.0, fluorescence: [0.1, 0.4]}
-    - {name: glass, cross_section: 0.1, fluorescence: [0.0, 0.3]}
+    - {name: wall, cross_section: 1.0, fluorescence: [0.3, 1.0]}
+    - {name: door, cross_section: 0.5, fluorescence: [1.0, 3.0]}          # plywood: lignin
+    - {name: window, cross_section: 0.15, fluorescence: [0.2, 0.8]}       # glass: weak
+    - {name: painted wood, cross_section: 0.6, fluorescence: [1.5, 4.0]}  # paint binders
+    - {name: metal, cross_section: 0.08, fluorescence: [0.0, 0.2]}        # oxide layer only
+    - {name: plastic, cross_section: 2.0, fluorescence: [0.1, 0.5]}
+    - {name: painted wall, cross_section: 0.8, fluorescence: [1.0, 3.0]}
+    - {name: plaster, cross_section: 0.6, fluorescence: [0.3, 1.0]}
+    - {name: concrete, cross_section: 0.4, fluorescence: [0.5, 2.0]}
+    - {name: wood, cross_section: 0.3, fluorescence: [2.0, 6.0]}
+    - {name: pvc, cross_section: 1.2, fluorescence: [0.2, 0.8]}
+    - {name: polyethylene, cross_section: 1.5, fluorescence: [0.05, 0.3]}
+    - {name: polystyrene, cross_section: 2.0, fluorescence: [0.05, 0.3]}
+    - {name: glass, cross_section: 0.1, fluorescence: [0.3, 1.5]}
+    - {name: steel, cross_section: 0.05, fluorescence: [0.0, 0.2]}
   default_optics: {name: "*", cross_section: 0.5, fluorescence: [0.5, 2.0]}   # unknown objects
 odometry:
   model: wheel
