@@ -18,6 +18,11 @@ door leaf, a frame, a glazing pane) also marks every cell its centre line passes
 thin wall is always a connected line of cells. Overlaps: the building (models mapped to
 ``wall``) is drawn first and every other model over it, in file order, because door leaves and
 frames are cut into the walls' openings and a door painted as wall would hide it.
+
+Oversized collisions: a cut longer than twice the map's extent is skipped, logged and listed in
+``GazeboImport.oversized``. Gazebo itself would keep it; in the CVSSP world this is
+``metal_radiator`` (saved size 1.7e6 m, 5258 m after its state scale, a 1 m slab across the
+corridor the real tours drive through: an artefact of repeated GUI scale-and-save).
 """
 
 from __future__ import annotations
