@@ -50,6 +50,21 @@ def distribution_version(name: str) -> str:
         return "not installed"
 
 
+def source_commit() -> str:
+    """The checkout's commit (with ``+changes`` when the tree differs), or ``unknown``."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+                              capture_output=True, text=True, timeout=10, check=True)  # fmt: skip
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (not a git checkout)"
+    return head.stdout.strip() + (" +changes" if dirty.stdout.strip() else "")
+
+
 def command_line(argv: Sequence[str] | None = None) -> str:
     """The command that regenerates a report: ``raspectloc`` plus the arguments given."""
     args = sys.argv[1:] if argv is None else list(argv)
@@ -62,6 +77,7 @@ def environment_lines() -> list[str]:
 
     versions = ", ".join(f"{n} {distribution_version(n)}" for n in REPORTED_DISTRIBUTIONS)
     return [
+        f"- commit: {source_commit()}",
         f"- machine: {cpu_model()} ({os.cpu_count()} cores), {platform.platform()}",
         f"- python {platform.python_version()}, raspectloc {__version__}, {versions}",
         f"- OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}",

@@ -123,7 +123,10 @@ def identification(scenario: Any, function: str, max_readings: int) -> dict[str,
     to_map = np.array([names.index(n) if n in names else -1 for n in world.spectrum_names] + [-1])
     per_scan = max(1, int(np.mean(scenario.schedule.stamps.shape[1])))
     step = max(1, len(scenario) * per_scan // max(1, 2 * max_readings))
-    counts = np.zeros((len(BANDS), 3), dtype=np.int64)  # with spectrum, in library, correct
+    # per band: with spectrum, true material in the library, identified, as the map predicts
+    counts = np.zeros((len(BANDS), 4), dtype=np.int64)
+    nominal_yaw = scenario.preset.mount.nominal[2]
+    max_range = scenario.preset.probe.max_range_m
     confusion: dict[str, dict[str, int]] = {}
     seen = 0
     for i in range(0, len(scenario), step):
@@ -132,8 +135,18 @@ def identification(scenario: Any, function: str, max_readings: int) -> dict[str,
         if not has.any():
             continue
         processed = pre.apply(r.spectra[has])
-        guess = np.argmax(sim.likelihood(processed), axis=1)
+        # A spectrum the preprocessing flattens to zero gives the filter no evidence (it drops
+        # it, as here): it counts as not identified.
+        usable = np.any(processed > 0, axis=1)
+        guess = np.full(processed.shape[0], -2)
+        if usable.any():
+            guess[usable] = np.argmax(sim.likelihood(processed[usable], validate=False), axis=1)
         truth = to_map[r.truth_material[has]]
+        # What the map predicts along the same ray from the true pose: what the filter needs to
+        # see at the true pose for the reading to support it.
+        pose = r.truth_poses[has]
+        angle = pose[:, 2] + r.bearings[has] - nominal_yaw
+        predicted = grid.cast_rays(pose[:, :2], angle, max_range).material
         band = np.searchsorted([b[1] for b in BANDS], r.truth_range[has], side="left")
         band = np.minimum(band, len(BANDS) - 1)
         for b in range(len(BANDS)):
@@ -141,9 +154,11 @@ def identification(scenario: Any, function: str, max_readings: int) -> dict[str,
             counts[b, 0] += int(sel.sum())
             counts[b, 1] += int((sel & (truth >= 0)).sum())
             counts[b, 2] += int((sel & (truth >= 0) & (guess == truth)).sum())
+            counts[b, 3] += int((sel & (guess == predicted)).sum())
         for t, g in zip(r.truth_material[has], guess, strict=True):
             row = confusion.setdefault(world.spectrum_names[t], {})
-            row[names[g]] = row.get(names[g], 0) + 1
+            label = names[g] if g >= 0 else "(no evidence)"
+            row[label] = row.get(label, 0) + 1
         seen += int(has.sum())
         if seen >= max_readings:
             break
@@ -206,18 +221,17 @@ def execute(jobs: list[Job], workers: int, partial: Path | None = None) -> list[
 
 def identification_table(rows: list[dict[str, Any]], settings: list[str]) -> list[str]:
     headers = ["setting", "readings", *[f"{lo:g}-{hi:g} m" for lo, hi in BANDS], "all",
-               "true material not in library"]  # fmt: skip
+               "true material not in library", "= the map's material at the true pose"]  # fmt: skip
     out = []
     for setting in settings:
-        total = np.zeros((len(BANDS), 3), dtype=np.int64)
+        total = np.zeros((len(BANDS), 4), dtype=np.int64)
         for row in rows:
             if row["setting"] == setting and "identification" in row:
                 total += np.array(row["identification"]["bands"], dtype=np.int64)
-        cells = [_pct(c, n) for _, n, c in total]
-        _, n_all, c_all = total.sum(axis=0)
-        foreign = total[:, 0].sum() - n_all
-        out.append([setting, int(total[:, 0].sum()), *cells, _pct(c_all, n_all),
-                    _pct(foreign, total[:, 0].sum())])  # fmt: skip
+        cells = [_pct(c, n) for _, n, c, _ in total]
+        n_spec, n_all, c_all, c_map = total.sum(axis=0)
+        out.append([setting, int(n_spec), *cells, _pct(c_all, n_all),
+                    _pct(n_spec - n_all, n_spec), _pct(c_map, n_spec)])  # fmt: skip
     return markdown_table(headers, out)
 
 
@@ -349,8 +363,11 @@ def sections(rows, args, imported, elapsed: float, raw: Path) -> list[tuple[str,
         "Share of readings with a spectrum whose most likely library material (argmax of the "
         f"{args.function} likelihood after the filter's preprocessing) is the material the ray "
         "really hit, by the true range; in brackets the readings counted (true material in the "
-        "library). The last column is the share of readings whose true material the library "
-        "does not have (never identifiable). Seed of the first filter run, readings sampled "
+        "library). `true material not in library`: readings whose true material the library "
+        "does not have (never identifiable). The last column is what the filter needs: the "
+        "share of readings whose most likely material is the one the MAP predicts along the "
+        "same ray from the true pose (where world and map disagree, a correct identification "
+        "is evidence against the true pose). Seed of the first filter run, readings sampled "
         "evenly along each tour.",
         "",
         *identification_table(rows, args.settings),
