@@ -28,12 +28,12 @@ from services.supervisor.security import ACCESS_RIGHTS, Access, Security, TlsIde
 KINDS = ("probe", "odometry", "localiser", "viewer", "recorder", "replay")
 """Service kinds: each runs as ``raspectloc <kind> --config FILE --name NAME``."""
 
-SCENARIO_KEYS = ("map", "route", "preset", "seed")
+SCENARIO_KEYS = ("map", "world", "route", "preset", "seed")
 """Keys of the shared ``scenario:`` section."""
 
 SCENARIO_TARGETS: Mapping[str, tuple[tuple[str, ...], str | None]] = {
-    "odometry": (("map", "route", "preset", "seed"), "source"),
-    "probe": (("map", "route", "preset", "seed"), "driver"),
+    "odometry": (("map", "world", "route", "preset", "seed"), "source"),
+    "probe": (("map", "world", "route", "preset", "seed"), "driver"),
     "localiser": (("map", "preset", "seed"), None),
     "viewer": (("map",), None),
     "recorder": (("map",), None),
@@ -43,7 +43,7 @@ service's config section; with one (odometry ``source``, probe ``driver``) they 
 ``sim:`` sub-section, and only when the selector is ``sim`` (its default). A value the service
 sets itself wins; ``shared: [keys]`` on a service replaces the list (``[]``: take none)."""
 
-PATH_KEYS = ("map", "route")
+PATH_KEYS = ("map", "world", "route")
 """Config keys holding paths: checked to exist (relative to ``workdir``) before starting."""
 
 _TOP = {
@@ -291,8 +291,8 @@ class _Validator:
         if key not in PATH_KEYS or not isinstance(value, str):
             return value
         target = (workdir / value).resolve()
-        if key == "map" and not (target / "map.yaml").is_file():
-            raise self.err(at, f"map folder {target} not found (no map.yaml; paths are "
+        if key in ("map", "world") and not (target / "map.yaml").is_file():
+            raise self.err(at, f"{key} folder {target} not found (no map.yaml; paths are "
                            f"relative to workdir {workdir})")  # fmt: skip
         if key == "route" and not target.is_file():
             raise self.err(at, f"route file {target} not found (relative to workdir {workdir})")

@@ -71,6 +71,7 @@ BAD = {
     "port 0": (GOOD.replace("7447", "0"), 4, r"port 0"),
     "bad root": (GOOD.replace("test/dep", "test/*"), 2, r"root: .*invalid chunk"),
     "missing map": (GOOD + "scenario:\n  map: no/such/map\n", 12, r"scenario\.map: map folder .* not found"),
+    "missing world": (GOOD + "scenario:\n  world: no/such/w\n", 12, r"scenario\.world: world folder .* not found"),
     "missing route": (
         GOOD + "scenario:\n  route: {tum: nope.tum}\n",
         12,
@@ -146,13 +147,15 @@ def test_optional_service_not_installed_is_skipped(tmp_path: Path) -> None:
 def test_scenario_values_go_to_the_kinds_listed(tmp_path: Path) -> None:
     (tmp_path / "m").mkdir()
     (tmp_path / "m" / "map.yaml").write_text("image: map.png\n")
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "map.yaml").write_text("image: map.png\n")
     (tmp_path / "r.tum").write_text("")
     text = f"""
     deployment: t
     root: test/dep
     workdir: .
     router: {{listen: tcp/127.0.0.1:7447}}
-    scenario: {{map: m, seed: 7, preset: paper, route: {{tum: r.tum}}}}
+    scenario: {{map: m, world: w, seed: 7, preset: paper, route: {{tum: r.tum}}}}
     services:
       loc: {{kind: localiser, config: {{seed: 3}}}}
       odo: {{kind: odometry}}
@@ -165,12 +168,15 @@ def test_scenario_values_go_to_the_kinds_listed(tmp_path: Path) -> None:
     dep = load_deployment(write(tmp_path, text))
     cfg = {n: dict(s.config) for n, s in dep.services.items()}
     mapdir = str((tmp_path / "m").resolve())
+    world = str((tmp_path / "w").resolve())
     route = {"tum": str((tmp_path / "r.tum").resolve())}
     assert cfg["loc"] == {"seed": 3, "map": mapdir, "preset": "paper"}  # own value wins
-    assert cfg["odo"] == {"sim": {"map": mapdir, "route": route, "preset": "paper", "seed": 7}}
+    assert cfg["odo"] == {
+        "sim": {"map": mapdir, "world": world, "route": route, "preset": "paper", "seed": 7}
+    }  # the world goes to the simulators only, never to the localiser
     assert cfg["probe"] == {
         "driver": "sim",
-        "sim": {"seed": 1, "map": mapdir, "route": route, "preset": "paper"},
+        "sim": {"seed": 1, "map": mapdir, "world": world, "route": route, "preset": "paper"},
     }
     assert cfg["tum"] == {"source": "tum", "tum": {"file": "x.tum"}}  # not simulated: nothing
     assert cfg["rep"] == {} and cfg["view"] == {} and cfg["fake"] == {}
