@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from raspectloc_common.pixel_axis import PixelCalibration
 from raspectloc_common.raw_spectra import RawSpectrum
+from raspectloc_common.sim._noise import add_cosmic_rays
 
 __all__ = ["InstrumentParams", "InstrumentSimulator", "MaterialOptics", "ResponseParams"]
 
@@ -293,7 +294,9 @@ class InstrumentSimulator:
             lam += self._background(amp, centre, width)
         lam += prm.dark_current_e_per_s * integration_time_s
         electrons = self._shot_and_read_noise(lam, rng)
-        _add_cosmic_rays(electrons, prm, rng)
+        add_cosmic_rays(
+            electrons, prm.cosmic_ray_rate, prm.cosmic_ray_amplitude_e, prm.cosmic_ray_max_width, rng
+        )
         np.clip(electrons, 0.0, prm.full_well_e, out=electrons)
         electrons *= prm.adc_gain_counts_per_e
         counts = np.rint(electrons, out=electrons)
@@ -384,22 +387,3 @@ def _line_broadened(src: RawSpectrum, at: NDArray, params: InstrumentParams) -> 
 
     conv = np.clip(fftconvolve(fine, kernel, mode="same"), 0.0, None)  # FFT round-off < 0
     return np.interp(at, grid, conv, left=0.0, right=0.0)
-
-
-def _add_cosmic_rays(
-    electrons: NDArray[np.float64], prm: InstrumentParams, rng: np.random.Generator
-) -> None:
-    """Add spikes in place to ``electrons`` (K, N), an array this module owns."""
-    k, n = electrons.shape
-    per_reading = rng.poisson(prm.cosmic_ray_rate, k)
-    total = int(per_reading.sum())
-    if total == 0:
-        return
-    rows = np.repeat(np.arange(k), per_reading)
-    width = rng.integers(1, prm.cosmic_ray_max_width + 1, total)
-    start = rng.integers(0, n, total)
-    lo, hi = prm.cosmic_ray_amplitude_e
-    height = lo + rng.random(total) * (hi - lo)
-    for j in range(prm.cosmic_ray_max_width):
-        use = (j < width) & (start + j < n)
-        np.add.at(electrons, (rows[use], start[use] + j), height[use])

@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.pixel_axis import to_library_axis
 from raspectloc_common.raw_spectra import RawSpectrum
+from raspectloc_common.sim._noise import add_cosmic_rays
 from raspectloc_common.sim.instrument import InstrumentParams, InstrumentSimulator
 from raspectloc_common.spectra import Preprocessor, SpectralAxis
 
@@ -302,7 +303,9 @@ class ProbeSimulator:
         lam = self.expected_electrons(material, ranges, fluo)
         electrons = rng.poisson(lam).astype(np.float64)
         electrons += rng.standard_normal(lam.shape) * prm.read_noise_e
-        _add_cosmic_rays(electrons, prm, rng)
+        add_cosmic_rays(
+            electrons, prm.cosmic_ray_rate, prm.cosmic_ray_amplitude_e, prm.cosmic_ray_max_width, rng
+        )
         counts = np.rint(electrons * prm.adc_gain_counts_per_e)
         return np.clip(counts, 0.0, prm.full_scale_counts)
 
@@ -329,25 +332,6 @@ class ProbeSimulator:
         if t.shape != b.shape:
             raise ValueError(f"stamps must have shape {b.shape} [s], got {t.shape}")
         return p.copy(), b.copy(), t
-
-
-def _add_cosmic_rays(
-    electrons: NDArray[np.float64], prm: ProbePhysicsParams, rng: np.random.Generator
-) -> None:
-    """Add spikes in place to ``electrons`` (K, n), an array this module owns."""
-    k, n = electrons.shape
-    per_reading = rng.poisson(prm.cosmic_ray_rate, k)
-    total = int(per_reading.sum())
-    if total == 0:
-        return
-    rows = np.repeat(np.arange(k), per_reading)
-    width = rng.integers(1, prm.cosmic_ray_max_width + 1, total)
-    start = rng.integers(0, n, total)
-    lo, hi = prm.cosmic_ray_amplitude_e
-    height = lo + rng.random(total) * (hi - lo)
-    for j in range(prm.cosmic_ray_max_width):
-        use = (j < width) & (start + j < n)
-        np.add.at(electrons, (rows[use], start[use] + j), height[use])
 
 
 def preprocess_readings(readings: ProbeReadings, preprocessor: Preprocessor) -> NDArray:

@@ -20,7 +20,6 @@ import json
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -28,6 +27,7 @@ from typing import Any, TextIO
 from raspectloc_common.errors import ConfigError
 from services.bench import _accuracy_tables as tables
 from services.bench._accuracy_tables import COMBINED, FUNCTIONS, RANGE_ONLY, WEIGHTS, weight_name
+from services.bench._pool import run_jobs
 from services.bench.report import Report, command_from_args, default_report_path
 
 PRESETS = ("paper", "cluttered")
@@ -229,14 +229,7 @@ def execute(
         print(f"[{k}/{len(jobs)}] {job.label()}: ATE RMSE {ate} m; elapsed {elapsed / 60:.1f} min, "
               f"ETA {eta / 60:.1f} min", file=out, flush=True)  # fmt: skip
 
-    if workers == 1 or len(jobs) == 1:
-        for k, job in enumerate(jobs, 1):
-            finished(k, job, run_job(job))
-    else:
-        with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
-            futures = {pool.submit(run_job, job): job for job in jobs}
-            for k, future in enumerate(as_completed(futures), 1):
-                finished(k, futures[future], future.result())
+    run_jobs(jobs, run_job, workers, finished)
     return rows
 
 

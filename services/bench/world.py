@@ -30,7 +30,6 @@ import json
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common.errors import ConfigError
+from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
     command_from_args,
@@ -208,14 +208,7 @@ def execute(jobs: list[Job], workers: int, partial: Path | None = None) -> list[
         print(f"[{k}/{len(jobs)}] {job.label()}: ATE RMSE {ate or '-'} m; elapsed "
               f"{elapsed / 60:.1f} min, ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)  # fmt: skip
 
-    if workers == 1 or len(jobs) == 1:
-        for k, job in enumerate(jobs, 1):
-            finished(k, job, run_job(job))
-    else:
-        with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
-            futures = {pool.submit(run_job, job): job for job in jobs}
-            for k, future in enumerate(as_completed(futures), 1):
-                finished(k, futures[future], future.result())
+    run_jobs(jobs, run_job, workers, finished)
     return rows
 
 
