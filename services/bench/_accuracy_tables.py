@@ -159,6 +159,10 @@ def setup_lines(rows: list[Row], args: Any, configs: Sequence[Any], elapsed: flo
     lines = [
         f"- map: CVSSP BA00 imported from `{args.dataset}` (`raspectloc_common.cvssp.import_cvssp`,"
         " interp512 spectra) into a temporary folder",
+        "- **world = map**: the simulator casts its rays in the filter's own map (a self-consistent "
+        "simulation; `raspectloc bench world` runs worlds that differ from the map). These numbers "
+        "are not comparable with the paper's, whose readings came from a world that disagreed with "
+        "its map",
         *(f"- preset `{p}`: {load_preset(p).description} (`raspectloc_common/sim/presets/{p}.yaml`)"
           for p in args.presets),
         f"- {args.particles} particles; start: the truth's first pose plus a seeded offset, particles "

@@ -135,6 +135,8 @@ def setup_lines(records: list[Record], args: argparse.Namespace) -> list[str]:
     first = records[0]
     inj = ", ".join(f"{k} = {v['alpha_slow']:g}/{v['alpha_fast']:g}" for k, v in INJECTIONS.items())
     return [
+        "- **world = map**: the simulator casts in the filter's own map (self-consistent; see "
+        "`raspectloc bench world` for worlds that differ from the map)",
         f"- preset `{first['preset']}`, {first['particles']} particles (fixed), similarity modl2, "
         "tempered product (the engine's defaults); seeds " + ", ".join(
             str(s) for s in sorted({r["seed"] for r in records})),
