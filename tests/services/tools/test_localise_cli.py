@@ -79,3 +79,25 @@ def test_unknown_preset_and_bad_counts(truth_file, preset_file, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main([*_args(truth_file, preset_file), "--function", "cosine"])
     assert exit_info.value.code == 2
+
+
+def test_world_and_field_preset_are_echoed_in_the_report(tmp_path, truth_file):
+    world, report = tmp_path / "world", tmp_path / "r.json"
+    assert main(["world", "perturb", str(HOTEL), str(world), "--seed", "0", "--mislabel", "0.2",
+                 "--keep-clear", str(truth_file)]) == 0  # fmt: skip
+    args = ["localise", "--map", str(HOTEL), "--world", str(world), "--truth", str(truth_file),
+            "--preset", "field", "--particles", "100", "--init-sigma", "0.3", "0.3", "0.3",
+            "--quiet", "--report", str(report)]  # fmt: skip
+    assert main(args) == 0
+    preset = json.loads(report.read_text())["preset"]
+    assert preset["name"] == "field" and preset["spectra"] == "instrument"
+    assert preset["world"]["source"] == str(world) and preset["world"]["world_is_map"] is False
+    assert preset["instrument"]["line_fwhm_cm"] == 6.0 and preset["lidar"]["enabled"] is True
+    assert preset["mount"]["nominal"] != preset["mount"]["actual"]
+    assert preset["odometry"]["model"] == "wheel" and preset["clock"]["offset_s"] == 0.025
+
+
+def test_world_errors_are_one_line(tmp_path, truth_file, capsys):
+    assert main(["localise", "--map", str(HOTEL), "--world", str(tmp_path / "none"),
+                 "--truth", str(truth_file), "--quiet"]) == 2  # fmt: skip
+    assert "none: not a map folder" in capsys.readouterr().err
