@@ -26,7 +26,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from services.bench.report import Report, markdown_table  # noqa: E402
+from services.bench.report import Report, markdown_table, source_commit  # noqa: E402
 
 
 def main() -> int:
@@ -45,6 +45,7 @@ def main() -> int:
         if args.k:
             cmd += ["-k", args.k]
         env = dict(os.environ, RASPECTLOC_RELIABILITY_OUT=str(figures_file))
+        source_commit()  # pin the code this run measures
         started = time.monotonic()
         status = subprocess.run(cmd, cwd=REPO, env=env, check=False).returncode
         elapsed = time.monotonic() - started

@@ -28,7 +28,7 @@ from raspectloc_common.errors import ConfigError
 from services.bench import _accuracy_tables as tables
 from services.bench._accuracy_tables import COMBINED, FUNCTIONS, RANGE_ONLY, WEIGHTS, weight_name
 from services.bench._pool import run_jobs
-from services.bench.report import Report, command_from_args, default_report_path
+from services.bench.report import Report, command_from_args, default_report_path, source_commit
 
 PRESETS = ("paper", "cluttered")
 TOURS = (0, 1, 2)
@@ -283,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
     from raspectloc_common.cvssp import import_cvssp
 
     check_arguments(args)
+    source_commit()  # pin the code this run measures
     if not args.no_plots:
         from services.bench.plots import pyplot
 

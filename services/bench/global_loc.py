@@ -117,7 +117,9 @@ def parse_seeds(tokens: Sequence[str], flag: str = "--seeds") -> list[int]:
 def run(args: argparse.Namespace) -> int:
     from services.bench import kidnap
     from services.bench.global_report import write_outputs
+    from services.bench.report import source_commit
 
+    source_commit()  # pin the code this run measures
     seeds = parse_seeds(args.seeds)
     k_seeds = (
         seeds if args.kidnap_seeds is None else parse_seeds(args.kidnap_seeds, "--kidnap-seeds")

@@ -8,6 +8,7 @@ spread over seeds, because the machines here are shared and noisy.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import os
 import platform
 import shlex
@@ -50,8 +51,13 @@ def distribution_version(name: str) -> str:
         return "not installed"
 
 
+@functools.cache
 def source_commit() -> str:
-    """The checkout's commit (with ``+changes`` when the tree differs), or ``unknown``."""
+    """The checkout's commit (with ``+changes`` when the tree differs), or ``unknown``.
+
+    Asked once per process: each benchmark calls it when it starts, so a report names the code
+    it ran, not a commit made while it ran.
+    """
     import subprocess
 
     root = Path(__file__).resolve().parents[2]

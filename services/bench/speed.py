@@ -34,6 +34,7 @@ from services.bench.report import (
     command_from_args,
     default_report_path,
     markdown_table,
+    source_commit,
 )
 
 FUNCTIONS = ("sam", "kl", "wasserstein", "modl2", "slk")
@@ -221,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
         pyplot()
     args.report = Path(args.report or default_report_path("bench-speed"))
     command = command_from_args(["bench", "speed"], args, OPTIONS)
+    source_commit()  # pin the code this run measures
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-") as tmp:
         grid_map = import_cvssp(args.dataset, Path(tmp) / "cvssp")

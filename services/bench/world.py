@@ -44,6 +44,7 @@ from services.bench.report import (
     default_report_path,
     markdown_table,
     median_spread,
+    source_commit,
 )
 
 TOURS = (0, 1, 2)
@@ -313,6 +314,7 @@ def plan_jobs(args: argparse.Namespace, folders: tuple[tuple[str, str], ...]) ->
 
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
+    source_commit()  # pin the code this run measures
     report_path = Path(args.report or default_report_path("world"))
     args.report = report_path
     command = command_from_args(["bench", "world"], args, OPTIONS)
