@@ -20,7 +20,13 @@ import numpy as np
 from raspectloc_common.geometry import relative, wrap_angle
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.annealing import anneal, gaussian_log_prior
-from raspectloc_common.mcl.estimate import PoseEstimate, clustered_estimate, weighted_estimate
+from raspectloc_common.mcl.estimate import (
+    ConvergenceParams,
+    ModeAnalysis,
+    PoseEstimate,
+    analyse_modes,
+    weighted_estimate,
+)
 from raspectloc_common.mcl.motion import OdometryMotionModel
 from raspectloc_common.mcl.observation import Observation
 from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
@@ -68,7 +74,8 @@ class Scan:
 
 @dataclass(frozen=True)
 class UpdateResult:
-    """What one filter update did."""
+    """What one filter update did; ``estimate`` is ``modes.estimate`` (the heaviest cluster's
+    mean and covariance), ``modes.converged`` whether the set has one tight mode."""
 
     stamp: float
     estimate: PoseEstimate
@@ -77,10 +84,12 @@ class UpdateResult:
     resampled: bool
     injected: int
     recovered: bool
+    modes: ModeAnalysis
 
 
 class MaterialMcl:
-    """Particle filter over ``grid_map``; ``seed`` makes every run bit-for-bit repeatable."""
+    """Particle filter over ``grid_map``; ``seed`` makes every run bit-for-bit repeatable;
+    ``convergence`` sets the clustering of the estimate and when the set counts as converged."""
 
     def __init__(
         self,
@@ -88,9 +97,11 @@ class MaterialMcl:
         params: FilterParams,
         preprocessor: Preprocessor,
         seed: int | np.random.SeedSequence = 0,
+        convergence: ConvergenceParams | None = None,
     ):
         self.map = grid_map
         self.params = params
+        self.convergence = convergence or ConvergenceParams()
         self.preprocessor = preprocessor
         self.rng = np.random.default_rng(seed)
         self.motion = OdometryMotionModel(params.motion)
@@ -297,8 +308,9 @@ class MaterialMcl:
         self.poses = poses
         self.log_weights = np.full(poses.shape[0], -np.log(poses.shape[0]))
         self.counters["anneal_stages"] += stages
-        estimate = clustered_estimate(poses, np.ones(poses.shape[0]))
-        return UpdateResult(stamp, estimate, poses.shape[0], float(poses.shape[0]), True, 0, False)
+        modes = analyse_modes(poses, np.ones(poses.shape[0]), self.convergence)
+        n = poses.shape[0]
+        return UpdateResult(stamp, modes.estimate, n, float(n), True, 0, False, modes)
 
     def _weigh_and_resample(self, log_lik: np.ndarray, stamp: float) -> UpdateResult:
         log_w = self.log_weights + log_lik
@@ -310,7 +322,7 @@ class MaterialMcl:
         self._track_averages(log_w_avg)
         log_w = log_w - log_w_avg
         weights = np.exp(log_w)
-        estimate = clustered_estimate(self.poses, weights)
+        modes = analyse_modes(self.poses, weights, self.convergence)
         ess = effective_sample_size(weights)
         resampled = False
         injected = 0
@@ -320,7 +332,7 @@ class MaterialMcl:
         else:
             self.log_weights = log_w
         return UpdateResult(
-            stamp, estimate, self.poses.shape[0], ess, resampled, injected, recovered
+            stamp, modes.estimate, self.poses.shape[0], ess, resampled, injected, recovered, modes
         )
 
     def _track_averages(self, log_w_avg: float) -> None:
@@ -379,7 +391,12 @@ class MaterialMcl:
 
     def estimate(self) -> PoseEstimate:
         """Current pose estimate: mean and covariance of the heaviest particle cluster."""
-        return clustered_estimate(self.poses, np.exp(self.log_weights - self.log_weights.max()))
+        return self.modes().estimate
+
+    def modes(self) -> ModeAnalysis:
+        """Clusters of the current particle set and whether it has converged."""
+        weights = np.exp(self.log_weights - self.log_weights.max())
+        return analyse_modes(self.poses, weights, self.convergence)
 
     def _range_model(self):
         p = self.params

@@ -1,10 +1,11 @@
 """Run the localiser service: the particle filter behind Zenoh.
 
 Subscribes probe/scan (ProbeScan) and odom (Odometry) [and sim/truth for initial mode
-truth_offset]; publishes loc/pose (PoseEstimate, after every filter update), loc/particles
-(ParticleCloud, rate-limited) and loc/diagnostics (Diagnostics, after every scan and
-periodically); serves srv/loc/set_pose, srv/loc/global and srv/loc/status. Declares the health
-token @health/NAME when ready; SIGINT or SIGTERM saves the pose and exits 0.
+truth_offset]; publishes loc/pose (PoseEstimate, after every filter update and, between
+updates, one per odometry sample up to pose_rate_hz), loc/particles (ParticleCloud,
+rate-limited) and loc/diagnostics (Diagnostics, after every scan and periodically); serves
+srv/loc/set_pose, srv/loc/global and srv/loc/status. Declares the health token @health/NAME
+when ready; SIGINT or SIGTERM saves the pose and exits 0.
 
 Config file (YAML; unknown keys are errors; relative paths are from the working directory):
 
@@ -32,7 +33,10 @@ Config file (YAML; unknown keys are errors; relative paths are from the working 
     scan_capacity: 2            # scans buffered before the oldest is dropped
     lockstep: false             # true: no scan dropped, exact offline feeding, reliable
     odometry_timeout_s: 1.0     # a scan waits this long for odometry past its last reading
-    converged_std_m: 0.3
+    converged_std_m: 0.3        # converged: heaviest cluster's position std below this,
+    converged_min_weight: 0.95  # its share of the weight at least this,
+    converged_yaw_std_rad: 0.35 # its circular heading std below this
+    pose_rate_hz: 50.0          # poses between updates (odometry-rate); 0 = only at updates
     latency_window: 1000
 """
 

@@ -10,6 +10,7 @@ from typing import Any, Literal
 from raspectloc_common.bus import BusConfig
 from raspectloc_common.config import from_mapping, load_yaml
 from raspectloc_common.errors import ConfigError
+from raspectloc_common.mcl.estimate import ConvergenceParams
 from raspectloc_common.mcl.params import FilterParams
 from raspectloc_common.spectra import PreprocessingParams
 from services.localiser.feeder import OdometryPolicy
@@ -83,7 +84,20 @@ class LocaliserParams:
     odometry_timeout_s: float = 1.0
     """How long a scan waits for odometry past its last reading before it is dropped [s]."""
     converged_std_m: float = 0.3
-    """The estimate counts as converged when its position std is below this [m]."""
+    """Converged (the pose's flag, saving the pose, the status) needs the heaviest particle
+    cluster's position std below this [m], and also converged_min_weight and
+    converged_yaw_std_rad (see ConvergenceParams)."""
+    converged_min_weight: float = 0.95
+    """Converged needs the heaviest particle cluster to hold at least this share of the weight
+    (a cloud split between two rooms or two headings is not converged)."""
+    converged_yaw_std_rad: float = 0.35
+    """Converged needs the heaviest cluster's circular heading std sqrt(-2 ln R) below this
+    [rad]."""
+    pose_rate_hz: float = 50.0
+    """Highest rate of poses between filter updates [Hz, in odometry stamp time]: each
+    odometry sample yields a pose on loc/pose (the last update's map->odom correction applied
+    to it, stamped with the sample's stamp), at most this often on average; 50 Hz passes every
+    sample of a 50 Hz odometry. 0: poses only at filter updates."""
     latency_window: int = 1000
     """Latency percentiles are over the last this many updates."""
     max_future_s: float = 1.0
@@ -115,8 +129,8 @@ class LocaliserParams:
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
         positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
-                    "converged_std_m", "max_future_s", "max_time_rate", "max_odometry_speed_m_s",
-                    "max_odometry_yaw_rate_rad_s", "input_gap_s",
+                    "converged_std_m", "converged_yaw_std_rad", "max_future_s", "max_time_rate",
+                    "max_odometry_speed_m_s", "max_odometry_yaw_rate_rad_s", "input_gap_s",
                     "watchdog_stall_s")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
@@ -128,13 +142,28 @@ class LocaliserParams:
             raise ValueError(
                 f"odometry_rebase_after: must be >= 0, got {self.odometry_rebase_after}"
             )
-        if not (math.isfinite(self.particles_rate_hz) and self.particles_rate_hz >= 0):
-            raise ValueError(f"particles_rate_hz: must be >= 0, got {self.particles_rate_hz}")
+        for name in ("particles_rate_hz", "pose_rate_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {value}")
+        if not 0.0 < self.converged_min_weight <= 1.0:
+            raise ValueError(
+                f"converged_min_weight: must be in (0, 1], got {self.converged_min_weight}"
+            )
         if self.scan_capacity < 1 or self.latency_window < 1:
             raise ValueError(
                 f"scan_capacity ({self.scan_capacity}) and latency_window "
                 f"({self.latency_window}): must be >= 1"
             )
+
+    def convergence(self) -> ConvergenceParams:
+        """The filter's convergence test these settings describe (clustering at its defaults,
+        the same as the offline runner's)."""
+        return ConvergenceParams(
+            min_mode_weight=self.converged_min_weight,
+            max_position_std_m=self.converged_std_m,
+            max_yaw_std_rad=self.converged_yaw_std_rad,
+        )
 
     def odometry_policy(self) -> OdometryPolicy:
         """The odometry input policy these settings describe."""

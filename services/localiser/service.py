@@ -33,6 +33,20 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   samples rejected for their stamps -> ``odometry_rebases`` (a new time line: the odometry buffer
   restarts). ``odometry_rejected`` is the sum of the rejections.
 - A non-finite estimate is never published: ``poses_non_finite`` counts the skipped ones.
+
+Poses on ``loc/pose``. At each filter update: the estimate (the heaviest particle cluster's
+mean and covariance) stamped with the scan's last reading. Between updates (``pose_rate_hz``
+> 0): each accepted odometry sample newer than the last update yields a pose, the update's
+map->odom correction ``T = estimate ⊕ odom(t_update)^-1`` applied to it (``T ⊕ odom(t)``),
+stamped with the sample's stamp, with the update's covariance grown by the motion since
+(``estimate.carry_estimate``: EKF prediction with the filter's alpha1..alpha4), the update's
+particle count and converged flag, and update_stamp_ns the wall time it was made; at most
+``pose_rate_hz`` on average in odometry time (``poses_between_updates`` counts them). All poses
+share one header.seq sequence. An update's pose is stamped at its scan, so it can be older than
+between-update poses sent before it (odometry runs ahead of the scans): order by stamp.
+``converged`` (the flag, whether the pose is saved, ``srv/loc/status``) is the filter's mode
+analysis: the heaviest cluster holds at least ``converged_min_weight`` of the weight and is
+tight in position (``converged_std_m``) and heading (``converged_yaw_std_rad``).
 - Arrival gaps (local clock): ``scan_gap_max_s`` / ``odometry_gap_max_s`` (largest pause
   between two arrivals), ``scan_gaps`` / ``odometry_gaps`` (pauses over ``input_gap_s``),
   ``last_scan_age_s`` / ``last_odometry_age_s`` (since the last arrival; -1.0: none yet),
@@ -53,8 +67,9 @@ import numpy as np
 
 from raspectloc_common import keys
 from raspectloc_common.bus import Bus, LoopWatchdog, open_session
-from raspectloc_common.geometry import compose, relative
+from raspectloc_common.geometry import compose, inverse, relative
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl.estimate import carry_estimate
 from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
@@ -119,7 +134,7 @@ class LocaliserService:
         self.map = MaterialMap.load(p.map)
         preprocessor = Preprocessor(p.preprocessing, self.map.axis)
         seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
-        self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed)
+        self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed, p.convergence())
         self._scans = ScanRing(p.ring_capacity)
         self._odometry: queue.SimpleQueue[tuple[Odometry, float]] = queue.SimpleQueue()
         self._truth: queue.SimpleQueue[Truth] = queue.SimpleQueue()
@@ -127,7 +142,8 @@ class LocaliserService:
         self.feeder = OdometryFeeder(p.odometry_policy())
         self.counts: dict[str, int] = dict.fromkeys(
             ("scans_processed", "scans_dropped_odometry", *_SCAN_REJECTIONS, "pose_seq",
-             "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite"), 0)  # fmt: skip
+             "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite",
+             "poses_between_updates"), 0)  # fmt: skip
         self.scan_gaps = ArrivalGaps(p.input_gap_s)
         self.odometry_gaps = ArrivalGaps(p.input_gap_s)
         self._queryables: dict[str, Any] = {}
@@ -137,6 +153,10 @@ class LocaliserService:
         self._status_lock = threading.Lock()
         self._status: dict[str, Any] = {"state": "starting", "pose": None, "cov": None}
         self._last: UpdateResult | None = None
+        # The last update's (odometry at its stamp, map->odom correction, stamp_ns), for the
+        # poses between updates; None before the first update and after a reinitialisation.
+        self._anchor: tuple[np.ndarray, np.ndarray, int] | None = None
+        self._next_pose_ns: int | None = None
         self._last_stamp_ns = -1
         self._initialised = False
         self._pending_saved: tuple[SavedPose, np.ndarray] | None = None
@@ -275,7 +295,7 @@ class LocaliserService:
     def _step(self, bus: Bus, stop: threading.Event) -> None:
         self._tick()
         self._drain_commands()
-        self._drain_odometry()
+        self._drain_odometry(bus=bus)
         if not self._initialised:
             if self._pending_saved is not None:
                 self._try_saved_init()
@@ -289,7 +309,8 @@ class LocaliserService:
             self._handle_scan(bus, stop, *item)
         self._periodic(bus)
 
-    def _drain_odometry(self, timeout: float | None = None) -> None:
+    def _drain_odometry(self, timeout: float | None = None, bus: Bus | None = None) -> None:
+        """Hand queued odometry to the feeder; with ``bus``, publish the poses between updates."""
         try:
             msg = self._odometry.get(timeout=timeout) if timeout else self._odometry.get_nowait()
         except queue.Empty:
@@ -299,6 +320,8 @@ class LocaliserService:
             p = odom.pose
             if not self.feeder.push(ns_to_s(odom.header.stamp_ns), (p.x, p.y, p.yaw), arrival):
                 log.debug("odometry at %d ns rejected", odom.header.stamp_ns)
+            elif bus is not None:
+                self._publish_between_updates(bus, odom.header.stamp_ns)
             if self.feeder.rebased:
                 self._rebase_odometry()
             try:
@@ -312,6 +335,10 @@ class LocaliserService:
         self.feeder.rebased = False
         self.engine.restart_odometry()
         self._last_stamp_ns = -1
+        # The correction stays valid (the poses are continuous); the stamps start afresh.
+        if self._anchor is not None:
+            self._anchor = (self._anchor[0], self._anchor[1], -1)
+        self._next_pose_ns = None
         log.warning("odometry clock stepped: new time line from %.3f s", self.feeder.newest_stamp)
 
     def _drain_commands(self) -> None:
@@ -342,7 +369,7 @@ class LocaliserService:
                 break
             self._tick()
             self._drain_commands()
-            self._drain_odometry(timeout=_POLL_S)
+            self._drain_odometry(timeout=_POLL_S, bus=bus)
         self.feeder.feed(self.engine, t_end)
         scan = engine_scan(msg, self.map.axis)
         if not self.engine.odometry.covers(scan.stamps):
@@ -389,7 +416,7 @@ class LocaliserService:
             log.error("non-finite estimate at %d ns not published", stamp_ns)
             return
         cov = 0.5 * (est.covariance + est.covariance.T)
-        converged = est.position_std < self.params.converged_std_m
+        converged = result.modes.converged
         self.counts["pose_seq"] += 1
         msg = PoseEstimate(
             header=Header(seq=self.counts["pose_seq"], stamp_ns=stamp_ns, frame="map"),
@@ -403,10 +430,51 @@ class LocaliserService:
         if 0.0 <= wall_gap < _WALL_CLOCK_SLACK_S:
             self.stamp_latency.add(wall_gap)
         self._last = result
+        odom = self.engine.last_update_odometry
+        self._anchor = None if odom is None else (odom, compose(est.pose, inverse(odom)), stamp_ns)
         with self._status_lock:
             self._status.update(pose=msg.pose, cov=cov, converged=converged)
         self._maybe_publish_particles(bus, stamp_ns)
         self._save_state(force=False)
+
+    def _publish_between_updates(self, bus: Bus, stamp_ns: int) -> None:
+        """The pose at the odometry sample just accepted (stamp ``stamp_ns``): the last
+        update's map->odom correction applied to it (module docstring), rate-limited."""
+        rate, anchor, odom_now = self.params.pose_rate_hz, self._anchor, self.feeder.newest_pose
+        if rate <= 0 or anchor is None or odom_now is None or stamp_ns <= anchor[2]:
+            return
+        if self._next_pose_ns is not None and stamp_ns < self._next_pose_ns:
+            return
+        # Average rate <= pose_rate_hz while a sample up to half a period early still passes
+        # (odometry stamps jitter): the due time advances by one period from the later of the
+        # last due time and half a period before this stamp.
+        period_ns = round(1e9 / rate)
+        due = stamp_ns - period_ns // 2
+        previous = due if self._next_pose_ns is None else self._next_pose_ns
+        self._next_pose_ns = max(due, previous) + period_ns
+        odom_update, correction, _ = anchor
+        last = self._last
+        odom = np.asarray(odom_now, dtype=np.float64)
+        pose = compose(correction, odom)
+        m = self.engine.params.motion
+        carried = carry_estimate(
+            last.estimate, relative(odom_update, odom), (m.alpha1, m.alpha2, m.alpha3, m.alpha4)
+        )
+        cov = 0.5 * (carried.covariance + carried.covariance.T)
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+            self.counts["poses_non_finite"] += 1
+            return
+        self.counts["pose_seq"] += 1
+        self.counts["poses_between_updates"] += 1
+        msg = PoseEstimate(
+            header=Header(seq=self.counts["pose_seq"], stamp_ns=stamp_ns, frame="map"),
+            pose=Pose2D(*(float(v) for v in pose)), covariance=cov,
+            particle_count=int(last.particles), converged=bool(last.modes.converged),
+            update_stamp_ns=time.time_ns(),
+        )  # fmt: skip
+        bus.publish(keys.LOC_POSE, msg, block=self.params.lockstep)
+        with self._status_lock:
+            self._status.update(pose=msg.pose, cov=cov)
 
     def _maybe_publish_particles(self, bus: Bus, stamp_ns: int) -> None:
         rate = self.params.particles_rate_hz
@@ -468,6 +536,7 @@ class LocaliserService:
             "odometry_rejected": self.feeder.rejected,
             **{f"odometry_{k}": v for k, v in self.feeder.counts.items() if k != "received"},
             "poses_non_finite": c["poses_non_finite"],
+            "poses_between_updates": c["poses_between_updates"],
             **self._gap_counters(),
             "particles": int(self.engine.poses.shape[0]),
             "memory_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -478,7 +547,11 @@ class LocaliserService:
         if self._last is not None:
             out["position_std_m"] = float(self._last.estimate.position_std)
             out["ess"] = float(self._last.ess)
-            out["converged"] = int(self._last.estimate.position_std < self.params.converged_std_m)
+            modes = self._last.modes
+            out["converged"] = int(modes.converged)
+            out["modes"] = modes.modes
+            out["mode_weight"] = modes.mode_weight
+            out["yaw_circular_std_rad"] = min(modes.yaw_circular_std, 1e3)  # finite for msgpack
         return out
 
     def _rejection_counters(self, subs: dict[str, dict[str, int]]) -> dict[str, int]:
@@ -511,7 +584,7 @@ class LocaliserService:
         if not force and now < self._next_save:
             return
         est = self._last.estimate
-        if est.position_std >= self.params.converged_std_m:
+        if not self._last.modes.converged:
             return  # an unconverged pose would make a restart resume from the wrong place
         self._next_save = now + self.params.state_period_s
         try:
@@ -552,6 +625,7 @@ class LocaliserService:
     def _after_reinit(self) -> None:
         self.counts["reinitialisations"] += 1
         self._last = None
+        self._anchor = self._next_pose_ns = None
         self._set_initialised()
         with self._status_lock:
             self._status.update(pose=None, cov=None, converged=False)

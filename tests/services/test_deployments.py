@@ -142,7 +142,8 @@ def test_lockstep_deployment_equals_the_offline_engine(tmp_path):
         tmp_path, speed=20.0, lockstep=True,
         route={"waypoints": waypoints, "speed_m_s": speed_m_s},
         initial={"mode": "truth_offset", "sigma": sigma, "seed": seed},
-        extra_loc={"filter": {"particles": 300}},
+        # No odometry-rate poses: the offline engine has poses only at filter updates.
+        extra_loc={"filter": {"particles": 300}, "pose_rate_hz": 0.0},
     )  # fmt: skip
     data = yaml.safe_load(path.read_text())
     data["scenario"]["seed"] = seed

@@ -158,8 +158,9 @@ def test_lockstep_service_reproduces_the_offline_estimates(
 ):
     built, preset_path = scenario
     collector = Collector(router)
+    # pose_rate_hz 0: the offline runner has poses only at updates (no odometry-rate poses).
     cfg = write_config(tmp_path / "loc.yaml", endpoint, root, "localiser",
-                       _body(preset_path, tmp_path))  # fmt: skip
+                       _body(preset_path, tmp_path, pose_rate_hz=0.0))  # fmt: skip
     service = services("localiser", cfg)
     _wait_ready(router)
     _publish_scenario(router, built)
