@@ -1,11 +1,10 @@
 # Replay a recording's sensor streams into a fresh localiser and viewer (the recorded loc/*
 # estimates are not replayed, so they do not mix with the new ones). Record one first with
-#   raspectloc up deploy/sim.yaml --log-dir runs/sim
-# then
-#   raspectloc up deploy/replay.yaml --log-dir runs/replay
+#   raspectloc up sim --log-dir runs/sim
+# then, in the same folder,
+#   raspectloc up replay --log-dir runs/replay
 deployment: replay
 robot: replay                   # its own root: never mixes with a live deployment
-workdir: ..
 
 router:
   listen: [tcp/127.0.0.1:7448]
@@ -32,6 +31,6 @@ services:
     exit_with: true             # the deployment ends with the recording
     restart: {policy: never}
     config:
-      input: runs/sim/recording.mcap          # relative to workdir (the repo root)
+      input: runs/sim/recording.mcap          # relative to the folder you start in
       rate: 1.0
       keys: [odom, probe/scan, sim/truth, sim/clock]

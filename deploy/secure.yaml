@@ -4,9 +4,9 @@
 #   raspectloc certs --out certs --identity robot --identity base --identity viewer \
 #       --host base-station.local      # once, on a trusted machine; then copy to each host
 #                                      # ca.pem, <its identity>.pem and <its identity>-key.pem
-#   base$   raspectloc up deploy/secure.yaml --host base
-#   robot$  raspectloc up deploy/secure.yaml --host robot
-#   laptop$ raspectloc up deploy/secure.yaml --host viewer
+#   base$   raspectloc up secure --host base        (in the folder holding certs/)
+#   robot$  raspectloc up secure --host robot
+#   laptop$ raspectloc up secure --host viewer
 # Who may do what (deny by default; everybody listed under identities may subscribe/read):
 #   robot   publish scans and odometry, answer srv/probe/*
 #   base    publish poses (loc/*), answer and call srv/loc/*, call srv/probe/config (laser)
@@ -16,10 +16,9 @@
 # (it must be one of the --host names the certificates were made for).
 deployment: secure
 robot: turtle1                  # key root rsl/turtle1
-workdir: ..
 
 security:
-  certs: certs                  # folder (relative to workdir): ca.pem, <identity>.pem,
+  certs: certs                  # folder (relative to the folder you start in): ca.pem, <identity>.pem,
                                 # <identity>-key.pem as raspectloc certs writes them
   identities: [robot, base, viewer]
   access:                       # key expressions relative to the root

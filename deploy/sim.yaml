@@ -1,11 +1,12 @@
 # Everything on one host: simulated odometry and probe on the embedded hotel map, the localiser
 # starting from an unknown pose (global localisation), a recorder and a viewer writing .rrd.
-#   raspectloc up deploy/sim.yaml [--log-dir runs/sim]      ('{run_dir}' = that folder)
+#   raspectloc up sim [--log-dir runs/sim]      ('{run_dir}' = that folder; or deploy/sim.yaml)
 # Schema: deploy/README.md. Each config: section holds the keys of that service's parameters
 # (see `raspectloc <kind> --help`); the scenario: values are merged in (deploy/README.md).
 deployment: sim
 robot: sim                      # key root rsl/sim
-workdir: ..                     # services run in (and relative paths start from) the repo root
+# no workdir: services run in (and relative paths start from) the folder you start in;
+# maps/hotel is that folder's, or the embedded map if it has none
 
 router:
   listen: [tcp/127.0.0.1:7447]  # services connect here (mode client)

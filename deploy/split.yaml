@@ -1,12 +1,11 @@
 # Two hosts: the probe and odometry on the robot's small board, the localiser, recorder and
 # viewer on a base computer. Each host runs its own supervisor and router:
-#   base$  raspectloc up deploy/split.yaml --host base
-#   robot$ raspectloc up deploy/split.yaml --host robot
+#   base$  raspectloc up split --host base
+#   robot$ raspectloc up split --host robot
 # The robot's router connects to the base's router; each service connects to its own host's
 # router. Replace base-station.local with the base's host name or address (reachable from the robot).
 deployment: split
 robot: turtle1                  # key root rsl/turtle1
-workdir: ..
 
 hosts:
   base:

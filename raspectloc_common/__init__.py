@@ -11,6 +11,8 @@ Members:
 - ``material_map``: occupancy grid + material per cell + spectra library, distance fields,
   ray casting; ``cvssp`` imports the paper's dataset; ``hotel`` generates the embedded map.
 - ``trajectory`` / ``metrics``: TUM trajectories, association, ATE and RPE.
+- ``embedded``: the deployments and the hotel map shipped as package data (links to the
+  repository's ``deploy/`` and ``maps/hotel``), and how a path or name resolves to them.
 
 No service logic and no Zenoh here (only ``bus`` imports zenoh).
 """

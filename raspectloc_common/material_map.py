@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from raspectloc_common import _map_io
+from raspectloc_common import _map_io, embedded
 from raspectloc_common.errors import MapError
 from raspectloc_common.raycast import RayHits, cast_grid, chebyshev_clearance
 from raspectloc_common.spectra import SpectralAxis
@@ -138,8 +138,12 @@ class MaterialMap:
     # ---- files -------------------------------------------------------------------------------
     @classmethod
     def load(cls, folder: str | Path) -> MaterialMap:
-        """Read a map folder (see the module docstring); any defect raises ``MapError``."""
-        return _map_io.load(cls, Material, Path(folder))
+        """Read a map folder (see the module docstring); any defect raises ``MapError``.
+
+        A relative folder that does not exist but names an embedded map (``maps/hotel``) is
+        read from the package (``raspectloc_common.embedded``), so it works from any folder.
+        """
+        return _map_io.load(cls, Material, embedded.locate(folder))
 
     def save(self, folder: str | Path) -> Path:
         """Write this map as a folder (map.yaml, map.png, materials.yaml, spectra.csv)."""

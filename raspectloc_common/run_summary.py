@@ -64,6 +64,9 @@ def summarise(path: str | Path) -> RunSummary:
             f"{path}: needs loc/pose and sim/truth messages (got {len(poses)} poses, {len(truth)} truth)"
         )
     est = np.array(poses, dtype=np.float64)
+    # A pose for a scan processed late is published after poses of later odometry stamps:
+    # order by stamp, and of several poses for one stamp keep the last published.
+    est = est[est.shape[0] - 1 - np.unique(est[::-1, 0], return_index=True)[1]]
     tru = np.unique(np.array(truth, dtype=np.float64), axis=0)
     truth_traj = Trajectory(tru[:, 0] * 1e-9, tru[:, 1:4], "truth")
     inside = (est[:, 0] * 1e-9 >= truth_traj.stamps[0]) & (

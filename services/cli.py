@@ -2,7 +2,8 @@
 
 Subcommand modules are imported only when chosen, so ``raspectloc probe ...`` on a small board
 never imports what the localiser host needs (scipy, rerun). Each module provides
-``add_arguments(parser)`` and ``run(args) -> int``.
+``add_arguments(parser)`` and ``run(args) -> int``. A command that needs a package of an
+extra the install lacks ends with one line naming the extra (``EXTRAS``), exit status 2.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import importlib  # noqa: E402
 import logging  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from raspectloc_common import __version__  # noqa: E402
 from raspectloc_common.errors import RaSpectLocError  # noqa: E402
@@ -67,6 +70,51 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+EXTRAS: dict[str, str] = {
+    "scipy": "all", "pybaselines": "all", "numba": "all", "mcap": "all",
+    "zstandard": "all", "rerun": "all", "rich": "all", "serial": "probe",
+    "matplotlib": "bench", "cryptography": "secure", "evo": "dev",
+}  # fmt: skip
+"""Import name of an optional dependency -> the extra of pyproject.toml that installs it
+(a test checks this against pyproject.toml)."""
+
+
+def version() -> str:
+    """``raspectloc X.Y.Z``, plus the commit (and ``-dirty``) when run from a git checkout."""
+    text = f"raspectloc {__version__}"
+    repo = Path(__file__).resolve().parents[1]
+    if not (repo / ".git").exists():
+        return text  # an installed package
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True,
+                              timeout=5, check=True)  # fmt: skip
+        return done.stdout.strip()
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD")
+        dirty = "-dirty" if git("status", "--porcelain", "--untracked-files=no") else ""
+    except (OSError, subprocess.SubprocessError):
+        return text  # no git, or not a repository after all
+    return f"{text} (commit {commit}{dirty}, checkout {repo})"
+
+
+class _VersionAction(argparse.Action):
+    """--version: print ``version()`` (git is asked only when the flag is given)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="show the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(version())
+        parser.exit()
+
+
+def missing_extra(err: ModuleNotFoundError) -> str | None:
+    """The extra that installs the module ``err`` could not import, or None if not ours."""
+    return EXTRAS.get((err.name or "").partition(".")[0])
+
+
 def _top_parser() -> argparse.ArgumentParser:
     width = max(len(name) for name in COMMANDS)
     lines = [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
@@ -78,7 +126,7 @@ def _top_parser() -> argparse.ArgumentParser:
         + "\n\nRun 'raspectloc COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"raspectloc {__version__}")
+    parser.add_argument("--version", action=_VersionAction)
     parser.add_argument("command", nargs="?", help="one of: " + ", ".join(COMMANDS))
     return parser
 
@@ -111,10 +159,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    parser, module = build_parser(argv[0])
-    args = parser.parse_args(argv[1:])
     try:
+        parser, module = build_parser(argv[0])
+        args = parser.parse_args(argv[1:])
         return int(module.run(args) or 0)
+    except ModuleNotFoundError as err:
+        extra = missing_extra(err)
+        if extra is None:
+            raise
+        print(
+            f"raspectloc {argv[0]} needs the {extra!r} extra: pip install 'raspectloc[{extra}]'"
+            f" (no module named {err.name!r})",
+            file=sys.stderr,
+        )
+        return 2
     except BrokenPipeError:
         # Output piped into e.g. `head`: not an error of ours; silence the flush at exit.
         sys.stderr.close()

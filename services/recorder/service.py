@@ -33,7 +33,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from raspectloc_common import codec, keys
+from raspectloc_common import codec, embedded, keys
 from raspectloc_common.bus import BusConfig, RawSample, open_session
 from raspectloc_common.errors import CodecError, ConfigError
 from raspectloc_common.recording import (
@@ -111,7 +111,7 @@ def attachments_for(params: RecorderParams) -> list[FileAttachment]:
     """map.tar and deployment.yaml as configured; a missing path is a ``ConfigError``."""
     out = []
     if params.map:
-        folder = Path(params.map)
+        folder = embedded.locate(params.map)
         if not folder.is_dir():
             raise ConfigError(f"map: {folder} is not a folder")
         buf = io.BytesIO()

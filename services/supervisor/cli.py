@@ -6,10 +6,15 @@ and a copy of its output go to the run folder (--log-dir, default a new temporar
 SIGINT or SIGTERM stops every service (SIGINT, then SIGTERM, then SIGKILL) and exits 0; giving
 up on a service that keeps failing exits 1. Schema and examples: deploy/README.md.
 
+A shipped deployment can be named without a path (sim, split, replay, secure: the package's
+copies of the repository's deploy/*.yaml). Services run in the deployment's workdir (default:
+the folder you start in); relative paths in the file start there, and a map such as
+maps/hotel that is not there is the embedded one.
+
 Examples:
-  raspectloc up deploy/sim.yaml
+  raspectloc up sim
   raspectloc up deploy/sim.yaml --dry-run
-  raspectloc up deploy/split.yaml --host robot      # on the robot; '--host base' on the other
+  raspectloc up split --host robot      # on the robot; '--host base' on the other
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from pathlib import Path
 
 import yaml
 
+from raspectloc_common import embedded
 from raspectloc_common.errors import ConfigError
 from services.supervisor.deployment import Deployment, load_deployment
 from services.supervisor.process import LineSink
@@ -30,7 +36,9 @@ from services.supervisor.runner import Supervisor, command_for, substitute
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "deployment", type=Path, help="deployment file (YAML), e.g. deploy/sim.yaml"
+        "deployment",
+        help="deployment file (YAML), or a shipped deployment's name: "
+        + ", ".join(embedded.deployments()),
     )
     parser.add_argument(
         "--dry-run", action="store_true", help="validate and print the plan; start nothing"
@@ -44,16 +52,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    dep = load_deployment(args.deployment)
+    dep = load_deployment(embedded.deployment(args.deployment))
     host = _check_host(dep, args.host, args.dry_run)
     if args.dry_run:
         run_dir = args.log_dir or Path("RUN")
         hosts = [host] if host is not None or not dep.hosts else list(dep.hosts)
         print("\n".join(plan_lines(dep, hosts, run_dir)))
         return 0
-    run_dir = args.log_dir or Path(tempfile.mkdtemp(prefix=f"raspectloc-{dep.name}-"))
+    run_dir = (args.log_dir or Path(tempfile.mkdtemp(prefix=f"raspectloc-{dep.name}-"))).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
-    supervisor = Supervisor(dep, host, run_dir.resolve(), LineSink(sys.stdout))
+    supervisor = Supervisor(dep, host, run_dir, LineSink(sys.stdout))
     where = f" on host {host}" if host else ""
     supervisor.say(f"deployment {dep.name}{where}, root {dep.root}, run folder {run_dir}")
     for name in dep.skipped:

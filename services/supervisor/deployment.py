@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from raspectloc_common import keys
+from raspectloc_common import embedded, keys
 from raspectloc_common.bus import BusConfig
 from raspectloc_common.errors import ConfigError
 from services.supervisor._located import KeyPath, Located, load_located
@@ -44,7 +44,8 @@ service's config section; with one (odometry ``source``, probe ``driver``) they 
 sets itself wins; ``shared: [keys]`` on a service replaces the list (``[]``: take none)."""
 
 PATH_KEYS = ("map", "world", "route")
-"""Config keys holding paths: checked to exist (relative to ``workdir``) before starting."""
+"""Config keys holding paths: checked to exist (relative to ``workdir``, else the embedded
+entry they name, e.g. ``maps/hotel``) and made absolute before starting."""
 
 _TOP = {
     "deployment", "root", "robot", "workdir", "router", "hosts", "scenario", "services", "security",
@@ -290,7 +291,7 @@ class _Validator:
             return {**value, "tum": self.path_value(at + ("tum",), key, value["tum"], workdir)}
         if key not in PATH_KEYS or not isinstance(value, str):
             return value
-        target = (workdir / value).resolve()
+        target = embedded.locate(value, workdir).resolve()
         if key in ("map", "world") and not (target / "map.yaml").is_file():
             raise self.err(at, f"{key} folder {target} not found (no map.yaml; paths are "
                            f"relative to workdir {workdir})")  # fmt: skip

@@ -250,11 +250,15 @@ class Supervisor:
 
 
 def command_for(spec: ServiceSpec, config_file: Path) -> list[str]:
-    """The argv that starts ``spec``: its ``command`` override or ``python -m services.cli``."""
+    """The argv that starts ``spec``: its ``command`` override or ``python -P -m services.cli``.
+
+    ``-P``: the service runs in the deployment's workdir, which must not shadow the installed
+    package (a folder there named ``services`` would otherwise be imported instead).
+    """
     if spec.command is not None:
         base = [sys.executable if part == "{python}" else part for part in spec.command]
     else:
-        base = [sys.executable, "-m", "services.cli", spec.kind]
+        base = [sys.executable, "-P", "-m", "services.cli", spec.kind]
     return [*base, "--config", str(config_file), "--name", spec.name]
 
 

@@ -10,22 +10,23 @@ Afterwards it prints the accuracy against the simulated truth (ATE, RPE), the ti
 the scans processed and dropped, the end-to-end latency, and where the recording and the .rrd
 are. Open the .rrd with `rerun FILE.rrd`.
 
-The run folder (default runs/demo-<time>) holds the deployment as run, every service's log,
-recording.mcap and sim.rrd.
+The run folder (default runs/demo-<time>, under the folder you start in) holds the deployment
+as run, every service's log, recording.mcap and sim.rrd. The deployment and the map are the
+package's embedded copies, so the demo runs from any folder and from an installed wheel;
+--duration S cuts the tour to its first S seconds (a quick check that everything works).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 from raspectloc_common.errors import ConfigError, RaSpectLocError
-
-REPO = Path(__file__).resolve().parents[2]
-DEPLOYMENT = REPO / "deploy" / "sim.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=None, help="seed of the simulation and the filter (default 0)"
     )
     parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="drive only the first S seconds of the tour, sim time (default: all of it, 65 s)",
+    )
+    parser.add_argument(
         "--verbose", action="store_true", help="show every service's log lines as they come"
     )
 
@@ -47,21 +55,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from raspectloc_common.run_summary import format_summary, summarise
 
-    if not DEPLOYMENT.is_file():
-        raise ConfigError(
-            f"{DEPLOYMENT}: not found (run the demo from a checkout of the repository)"
-        )
-    out = args.out or Path("runs") / f"demo-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
-    deployment = _deployment_copy(out, args.speed, args.seed)
-    print(
-        f"raspectloc demo: running {DEPLOYMENT.relative_to(REPO)} (logs in {out}) ...", flush=True
-    )
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = (args.out or Path("runs") / f"demo-{stamp}").resolve()
+    deployment = _deployment_copy(out, args.speed, args.seed, args.duration)
+    print(f"raspectloc demo: running deployment sim (logs in {out}) ...", flush=True)
     log_path = out / "supervisor.log"
-    command = [sys.executable, "-m", "services.cli", "up", str(deployment), "--log-dir", str(out)]
+    # -P: never import a 'services' folder of the current directory instead of the package.
+    command = [sys.executable, "-P", "-m", "services.cli", "up", str(deployment),
+               "--log-dir", str(out)]  # fmt: skip
     with open(log_path, "w") as log:
         sink = None if args.verbose else log
-        status = subprocess.run(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT).returncode
+        status = subprocess.run(command, stdout=sink, stderr=subprocess.STDOUT).returncode
     if status != 0:
         print(
             f"raspectloc demo: the deployment failed (exit {status}); see {log_path}",
@@ -88,16 +92,45 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _deployment_copy(out: Path, speed: float | None, seed: int | None) -> Path:
-    """deploy/sim.yaml, adjusted for this run: a free router port, a unique key root, the repo
-    as working folder, and the chosen speed and seed."""
-    from services.supervisor.local import local_sim_deployment, write_deployment
+def _deployment_copy(
+    out: Path, speed: float | None, seed: int | None, duration: float | None
+) -> Path:
+    """deploy/sim.yaml, adjusted for this run and written to ``out``: a free router port, a
+    unique key root, the current folder (absolute) as working folder, the chosen speed and
+    seed, and the route cut to ``duration`` seconds."""
+    from services.supervisor.local import SIM_DEPLOYMENT, local_sim_deployment, write_deployment
 
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed: must be >= 0, got {seed}")
     if speed is not None and not speed > 0:
         raise ConfigError(f"--speed: must be positive, got {speed}")
-    data, _ = local_sim_deployment(f"demo{out.resolve().stat().st_ino}", speed=speed, seed=seed)
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"--duration: must be a positive number of seconds, got {duration}")
+    out.mkdir(parents=True, exist_ok=True)
+    data, _ = local_sim_deployment(f"demo{out.stat().st_ino}", speed=speed, seed=seed)
+    if duration is not None:
+        route = data["scenario"]["route"]
+        route["waypoints"] = cut_waypoints(route["waypoints"], duration * route["speed_m_s"])
     return write_deployment(
-        data, out / "deployment.yaml", f"Generated by raspectloc demo from {DEPLOYMENT}"
+        data, out / "deployment.yaml", f"Generated by raspectloc demo from {SIM_DEPLOYMENT}"
     )
+
+
+def cut_waypoints(waypoints: list[Any], length_m: float) -> list[list[float]]:
+    """The first ``length_m`` [m] of the polyline ``waypoints`` ([[x, y], ...] [m]).
+
+    The whole polyline if it is shorter; the cut point becomes the last waypoint.
+    """
+    out = [[float(waypoints[0][0]), float(waypoints[0][1])]]
+    left = length_m
+    for (x0, y0), (x1, y1) in zip(waypoints, waypoints[1:], strict=False):
+        if left <= 1e-9:
+            return out
+        seg = math.hypot(x1 - x0, y1 - y0)
+        if seg >= left:
+            f = left / seg if seg > 0 else 0.0
+            out.append([x0 + f * (x1 - x0), y0 + f * (y1 - y0)])
+            return out
+        out.append([float(x1), float(y1)])
+        left -= seg
+    return out

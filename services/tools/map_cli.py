@@ -25,10 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--spectra", choices=("interp512", "default256", "rod"), default="interp512",
                    help="spectra set: published 512-bin, the original's 256-bin, or raw ROD resampled")  # fmt: skip
     p = sub.add_parser("show", help="size, resolution, origin, materials and spectra of a map")
-    p.add_argument("dir", help="map folder")
+    p.add_argument("dir", help="map folder (maps/hotel: the embedded map, from any folder)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p = sub.add_parser("query", help="material and free/occupied at world points [m]")
-    p.add_argument("dir", help="map folder")
+    p.add_argument("dir", help="map folder (maps/hotel: the embedded map, from any folder)")
     p.add_argument("coords", nargs="+", type=float, metavar="X Y", help="world x y pairs [m]")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p = sub.add_parser("make-hotel", help="generate the embedded hotel map")

@@ -51,3 +51,19 @@ def test_split_needs_a_known_host(tmp_path: Path, capsys) -> None:
     assert "connect tcp/base-station.local:7447" in out and "localiser (localiser)" not in out
     with pytest.raises(ConfigError, match="has no 'hosts:'"):
         cli.run(args(REPO / "deploy" / "sim.yaml", host="robot"))
+
+
+def test_a_shipped_deployment_is_named_without_a_path(
+    capsys, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert cli.run(args("sim", dry_run=True)) == 0
+    out = capsys.readouterr().out
+    assert f"workdir {tmp_path}" in out and str(REPO / "maps" / "hotel") in out
+    (tmp_path / "sim").write_text((REPO / "deploy" / "sim.yaml").read_text().replace(
+        "deployment: sim", "deployment: mine"))  # fmt: skip
+    assert cli.run(args("sim", dry_run=True)) == 0  # a file of that name wins
+    assert "deployment mine" in capsys.readouterr().out
+    with pytest.raises(ConfigError, match=r"simm: no such deployment file, and not a shipped "
+                       r"deployment \(one of: replay, secure, sim, split\)"):  # fmt: skip
+        cli.run(args("simm", dry_run=True))

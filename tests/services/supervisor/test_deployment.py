@@ -225,10 +225,14 @@ def test_hosts_assign_each_service_once(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["sim.yaml", "split.yaml", "replay.yaml"])
-def test_shipped_deployments_validate(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_shipped_deployments_validate(
+    name: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """From any folder: services run there, maps/hotel is the embedded one (the repo's)."""
     monkeypatch.setattr(dep_mod, "installed", lambda kind: True)
+    monkeypatch.chdir(tmp_path)
     dep = load_deployment(REPO / "deploy" / name)
-    assert dep.workdir == REPO
+    assert dep.workdir == tmp_path
     assert sum(s.exit_with for s in dep.services.values()) == 1
     for spec in dep.services.values():
         if "map" in spec.config:
