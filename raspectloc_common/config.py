@@ -47,6 +47,13 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, where: str = "") 
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where or cls.__name__}: expected a mapping, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    # A class may name keys it no longer takes, with what to do instead (REMOVED_KEYS).
+    removed = sorted(set(data) & set(getattr(cls, "REMOVED_KEYS", {})))
+    if removed:
+        raise ConfigError(
+            f"{where or cls.__name__}: key {removed[0]!r} is no longer supported: "
+            f"{cls.REMOVED_KEYS[removed[0]]}"  # type: ignore[attr-defined]
+        )
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(

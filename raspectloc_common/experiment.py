@@ -256,8 +256,9 @@ def run_recording(
             fed = upto
         t0 = time.perf_counter()
         result = mcl.process_scan(
-            Scan(stamps_s, msg.bearings, msg.ranges, msg.spectra, msg.has_spectrum)
-        )
+            Scan(stamps_s, msg.bearings, msg.ranges, msg.spectra, msg.has_spectrum,
+                 laser_on=msg.laser_power_mw > 0)
+        )  # fmt: skip
         filter_s += time.perf_counter() - t0
         if result is not None:
             stamps.append(result.stamp)

@@ -58,6 +58,10 @@ class Scan:
     stamps : (R,) [s] acquisition time of each reading; bearings : (R,) [rad, robot frame];
     ranges : (R,) [m], NaN where none; counts : (R, n) raw spectra on the map's axis (rows of
     readings without a spectrum are ignored); has_spectrum : (R,) bool.
+    laser_on : False when the scan was taken with the laser off: no reading carries material
+    evidence (a missing spectrum then says nothing about what the beam hit).
+    valid : (R,) bool or None; False for a reading flagged bad (saturated, driver fault): no
+    material evidence either. In both cases the reading's range, if any, still counts.
     """
 
     stamps: np.ndarray
@@ -65,6 +69,8 @@ class Scan:
     ranges: np.ndarray
     counts: np.ndarray
     has_spectrum: np.ndarray
+    laser_on: bool = True
+    valid: np.ndarray | None = None
 
     @property
     def stamp(self) -> float:
@@ -248,7 +254,12 @@ class MaterialMcl:
             offsets = np.zeros((stamps.size, 3))
         else:
             offsets = relative(odom_ref, self.odometry.at(stamps))
-        has = np.asarray(scan.has_spectrum, dtype=bool)
+        evidence = np.full(stamps.size, bool(scan.laser_on))
+        if scan.valid is not None:
+            evidence &= np.asarray(scan.valid, dtype=bool)
+        self.counters["readings_no_laser"] += 0 if scan.laser_on else stamps.size
+        self.counters["readings_invalid"] += int(scan.laser_on) * int(np.sum(~evidence))
+        has = np.asarray(scan.has_spectrum, dtype=bool) & evidence
         likelihood = np.zeros((stamps.size, self.similarity.m))
         if self.params.uses_material and has.any():
             processed = self.preprocessor.apply(np.asarray(scan.counts)[has])
@@ -258,14 +269,18 @@ class MaterialMcl:
                 # The preprocessor output is finite and non-negative and the all-zero rows are
                 # gone, so the similarity need not check it again.
                 likelihood[rows] = self.similarity.likelihood(processed[usable], validate=False)
-            has = has.copy()
             has[np.flatnonzero(has)[~usable]] = False
+            # None of the library: more likely a foreign spectrum than any library one.
+            foreign = has & (likelihood.max(axis=1) < self.params.foreign_likelihood)
+            evidence &= ~foreign
+            self.counters["readings_foreign"] += int(foreign.sum())
         return Observation(
             offsets=offsets,
             bearings=np.asarray(scan.bearings, dtype=np.float64),
             ranges=np.asarray(scan.ranges, dtype=np.float64),
             has_spectrum=has,
             material_likelihood=likelihood,
+            evidence=evidence,
         )
 
     def _log_likelihood(self, poses: np.ndarray, obs: Observation) -> np.ndarray:
@@ -280,7 +295,8 @@ class MaterialMcl:
                 lambda per_beam: model.summed(geometry, per_beam),
                 p.eps_material,
                 p.combination,
-                p.temperature_for(obs.count),
+                p.reading_temperature,
+                p.fusion,
             )
         else:
             p_range = self.range_model.probabilities(geometry) if self.range_model else None
@@ -293,7 +309,8 @@ class MaterialMcl:
                 p.eps_range,
                 p.eps_material,
                 p.combination,
-                p.temperature_for(obs.count),
+                p.reading_temperature,
+                p.fusion,
             )
         # A particle inside an obstacle or off the map cannot be the robot.
         free = self.map.is_free_at(poses[:, :2])
@@ -407,5 +424,7 @@ class MaterialMcl:
     def _material_model(self):
         p = self.params
         if p.material_model == "likelihood_field":
-            return MaterialLikelihoodFieldModel(self.map, p.material_likelihood_field, p.max_range)
-        return MaterialBeamModel(self.map, p.material_beam, p.max_range)
+            return MaterialLikelihoodFieldModel(
+                self.map, p.material_likelihood_field, p.max_range, p.foreign_likelihood
+            )
+        return MaterialBeamModel(self.map, p.material_beam, p.max_range, p.foreign_likelihood)

@@ -23,6 +23,11 @@ class Observation:
     material_likelihood : ndarray, shape (R, M)
         Likelihood of each reading's spectrum under each library spectrum (rows of readings
         without a spectrum are unused and zero). Computed once per scan, never per particle.
+    evidence : ndarray, shape (R,), bool, optional
+        Whether the reading carries material evidence (default: every reading). False for a
+        reading taken with the laser off, flagged invalid (saturated, bad), or whose spectrum is
+        unlike every library spectrum ("none of the library"): the material models give it
+        P = 1 for every particle. Its range, if any, still counts.
     """
 
     offsets: np.ndarray
@@ -30,6 +35,11 @@ class Observation:
     ranges: np.ndarray
     has_spectrum: np.ndarray
     material_likelihood: np.ndarray
+    evidence: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.evidence is None:
+            object.__setattr__(self, "evidence", np.ones(self.bearings.shape, dtype=bool))
 
     @property
     def count(self) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Literal
 
 from raspectloc_common.mcl.motion import OdometryMotionModelParams
@@ -20,6 +21,17 @@ from raspectloc_common.similarity import FUNCTIONS, SimilarityParams
 class FilterParams:
     """Settings of ``MaterialMcl``."""
 
+    # Keys this class no longer takes, with what to do instead (``config.from_mapping``).
+    REMOVED_KEYS = MappingProxyType(
+        {
+            "temperature": "replaced by reading_temperature, an exponent per reading",
+            "independent_readings": (
+                "removed: it made the tempering depend on how readings are grouped into scans; "
+                "set reading_temperature = independent_readings / readings per scan (36 / 361 ~ 0.1)"
+            ),
+        }
+    )
+
     particles: int = 1000
     """Particle count when not adaptive (nav2: max_particles with KLD off)."""
     kld: KldParams | None = None
@@ -35,18 +47,25 @@ class FilterParams:
     alpha_fast: float = 0.0
     """Augmented MCL fast average rate (nav2: recovery_alpha_fast)."""
     eps_range: float = 0.0
-    """Weight of the range model, eps_R in p = eps_R P_range + eps_m P_material."""
+    """Exponent of the range likelihood, eps_R in p = P_range^eps_R P_material^eps_m (see
+    ``fusion``)."""
     eps_material: float = 1.0
-    """Weight of the material model, eps_m."""
+    """Exponent of the material likelihood, eps_m."""
+    fusion: Literal["product", "paper_sum"] = "product"
+    """How the range and material likelihoods of a reading are fused: a product with the eps
+    as exponents, or the paper's mixture eps_R P_range + eps_m P_material (see ``weighting``)."""
     combination: Literal["tempered_product", "sum_of_cubes"] = "tempered_product"
-    """How per-reading probabilities make a particle weight (see ``weighting``)."""
-    temperature: float | None = None
-    """Exponent of the tempered product (1 = readings independent); None: automatic,
-    min(1, independent_readings / readings in the scan)."""
-    independent_readings: float = 36.0
-    """With ``temperature`` None, the scan counts as this many independent readings.
-    Neighbouring bearings see the same wall, so 361 readings carry far less than 361 times the
-    information of one; 36 was best of those tried (benchmarks/reports/2026-12-14-engine.md)."""
+    """How per-reading likelihoods make a particle weight (see ``weighting``)."""
+    reading_temperature: float = 0.1
+    """Per-reading exponent tau of the tempered product (1 = readings independent). Applied
+    per reading, so it does not depend on how a driver groups readings into scans. 0.1 gives
+    the paper preset's 361-reading scan the 36 readings' worth it had before (36 / 361, the best
+    of those tried, benchmarks/reports/2026-12-14-engine.md); to be re-chosen by NEES."""
+    foreign_likelihood: float = 0.2
+    """Likelihood of a spectrum under the "foreign spectrum" outcome (an object not in the
+    library), on the similarity's 0..1 scale: a reading whose best library likelihood is below
+    it is "none of the library" and carries no material evidence. 0.2: on the CVSSP tour the
+    best match is above it for 98.5 % of spectra, the second best below it for most."""
     range_model: Literal["likelihood_field", "beam"] = "likelihood_field"
     """Range sensor model (nav2: laser_model_type)."""
     material_model: Literal["beam", "likelihood_field"] = "beam"
@@ -110,13 +129,13 @@ class FilterParams:
                 f"eps_range ({self.eps_range}) and eps_material ({self.eps_material}): "
                 "must be >= 0 with a positive sum"
             )
-        if self.temperature is not None and self.temperature <= 0:
+        if not self.reading_temperature > 0:
             raise ValueError(
-                f"temperature: must be positive or null (automatic), got {self.temperature}"
+                f"reading_temperature: must be positive, got {self.reading_temperature}"
             )
-        if self.independent_readings <= 0:
+        if not 0.0 <= self.foreign_likelihood <= 1.0:
             raise ValueError(
-                f"independent_readings: must be positive, got {self.independent_readings}"
+                f"foreign_likelihood: must lie in [0, 1], got {self.foreign_likelihood}"
             )
         if self.function not in FUNCTIONS:
             raise ValueError(
@@ -138,10 +157,10 @@ class FilterParams:
             raise ValueError(f"recovery_sigma: must be positive, got {self.recovery_sigma}")
 
     def temperature_for(self, readings: int) -> float:
-        """The tempered product's exponent for a scan of ``readings`` readings."""
-        if self.temperature is not None:
-            return self.temperature
-        return min(1.0, self.independent_readings / max(readings, 1))
+        """The tempered product's exponent per reading: ``reading_temperature`` whatever the
+        scan's size (kept for callers of the old per-scan rule)."""
+        del readings
+        return self.reading_temperature
 
     @property
     def uses_range(self) -> bool:

@@ -1,20 +1,39 @@
-"""Sensor models: per particle and reading, the probability of the reading.
+"""Sensor models: per particle and reading, the likelihood of the reading.
 
-Every model returns ``P`` of shape (N, R): the probability of reading r from particle i. The
-filter combines them as ``eps_range * P_range + eps_material * P_material`` (see ``weighting``).
-A reading a model cannot judge (a range model on a reading without a range) gets P = 1, which
-is a constant across particles and so carries no information.
+Every model returns ``P`` of shape (N, R): the likelihood of reading r from particle i, a
+normalised probability (or density) of what the reading observed under what the particle
+expects, mixed with the model's own outlier term. Factors that are the same for every particle
+(the unknown normaliser of a spectrum density, for instance) are left out, since they cancel in
+the weights. A reading a model cannot judge gets P = 1 for every particle: no evidence. The
+filter multiplies the models, ``P_range^eps_range * P_material^eps_material`` (see ``weighting``).
 
-Models:
-- ``RangeLikelihoodFieldModel``: Gaussian on the distance from the beam end point to the
-  nearest obstacle, plus z_rand (Thrun et al. 2005, 6.4; nav2 "likelihood_field").
-- ``RangeBeamModel``: z_hit / z_short / z_max / z_rand mixture around the ray-cast range
-  (Thrun et al. 2005, 6.3; nav2 "beam").
-- ``MaterialBeamModel``: ray cast to the first obstacle; the likelihood of the reading's
-  spectrum under that obstacle's material (RaSpectLoc, paper Eq. 12).
-- ``MaterialLikelihoodFieldModel``: with a measured range, the end point's likelihood from
-  per-material distance fields weighted by the spectral likelihoods; no ray casting (paper
-  Eq. 13, never implemented by the original authors).
+Models and their normalisation:
+- ``RangeLikelihoodFieldModel``: density over the returned range z in [0, max_range) [1/m],
+  ``z_hit N(d(z); 0, sigma_hit) + z_rand / max_range`` with d the end point's distance to the
+  nearest obstacle surface (half a cell less than the cell-centre distance, on both sides of the
+  surface, so it is small at a wall's face and grows into its interior). Along a beam that meets
+  one surface the Gaussian integrates to about 1, so the density integrates to about 1 (Thrun
+  et al. 2005, 6.4, with the Gaussian as a density, not nav2's unscaled exp). No-return readings
+  are skipped (P = 1), as in Thrun's Table 6.3 and nav2.
+- ``RangeBeamModel``: z_hit / z_short / z_rand densities on [0, max_range) plus the
+  probability of no return (z_max, and the hit Gaussian's mass beyond max_range); the Gaussian
+  is truncated at 0 and the exponential normalised on [0, expected) (Thrun et al. 2005, 6.3), so
+  the density integrates to 1 together with the no-return probability.
+- ``MaterialBeamModel``: ray cast to the first obstacle; the outcome (no spectrum, or a spectrum
+  with its library likelihoods) under that obstacle's material, mixed with an unexpected object
+  (paper Eq. 12 with a normalised outcome distribution; see ``MaterialBeamModel.table``).
+- ``MaterialLikelihoodFieldModel``: with a measured range, the materials near the end point
+  from per-material distance fields, each weighting its library likelihood; no ray casting
+  (paper Eq. 13, never implemented by the original authors).
+
+Spectrum evidence. ``L_rk`` (the similarity likelihood of reading r's spectrum under library
+spectrum k, 0..1) is read as the density of the spectrum under material k up to one factor
+shared by every k. The "foreign spectrum" outcome (an object whose spectrum is not in the
+library) has the constant density ``foreign_likelihood`` on the same scale: a spectrum is more
+likely foreign than material k when L_rk < foreign_likelihood. A reading whose best L_rk is below
+it is "none of the library": the filter marks it as carrying no material evidence (the same
+P for every particle), never a vote for the nearest material. Likelihoods are never normalised
+across materials.
 """
 
 from __future__ import annotations
@@ -107,14 +126,14 @@ def field_lookup(
 
 @dataclass(frozen=True)
 class RangeLikelihoodFieldModelParams:
-    """Range likelihood field (nav2_amcl names)."""
+    """Range likelihood field (nav2_amcl names); z_hit and z_rand are normalised to sum 1."""
 
     z_hit: float = 0.95
-    """Weight of the Gaussian end-point term."""
+    """Weight of the Gaussian end-point density."""
     z_rand: float = 0.05
-    """Weight of the uniform random-measurement term."""
+    """Weight of the uniform random-measurement density 1 / max_range."""
     sigma_hit: float = 0.05
-    """Std of the end-point distance [m]."""
+    """Std of the end point's distance to the nearest obstacle surface [m]."""
 
     def __post_init__(self) -> None:
         _check_mixture(self.z_hit, self.z_rand)
@@ -122,37 +141,62 @@ class RangeLikelihoodFieldModelParams:
             raise ValueError(f"sigma_hit: must be positive, got {self.sigma_hit}")
 
 
+_SQRT_2PI = float(np.sqrt(2.0 * np.pi))
+
+
 class RangeLikelihoodFieldModel:
+    """P = z_hit N(d_surface(end); 0, sigma_hit) + z_rand / max_range [1/m] for returned ranges."""
+
     def __init__(
         self, grid_map: MaterialMap, params: RangeLikelihoodFieldModelParams, max_range: float
     ):
         self.max_range = float(max_range)
         self.params = params
         self.map = grid_map
-        distance = grid_map.distance_to_obstacle()
-        self._field = np.exp(-0.5 * (distance / params.sigma_hit) ** 2)
+        z_hit, z_rand = _normalised(params.z_hit, params.z_rand)
+        self._rand = z_rand / self.max_range
+        d = surface_distance(grid_map)
+        self._field = (
+            z_hit * np.exp(-0.5 * (d / params.sigma_hit) ** 2) / (params.sigma_hit * _SQRT_2PI)
+        )
 
     def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
-        p = self.params
         ranges = geometry.obs.ranges
         usable = np.isfinite(ranges) & (ranges < self.max_range)
-        gauss = geometry.field_at_end_points(self._field, outside=0.0)
-        prob = p.z_hit * gauss + p.z_rand / self.max_range
-        return np.where(usable[None, :], prob, 1.0)
+        hit = geometry.field_at_end_points(self._field, outside=0.0)
+        return np.where(usable[None, :], hit + self._rand, 1.0)
+
+
+def surface_distance(grid_map: MaterialMap) -> np.ndarray:
+    """(H, W) [m]: distance from each cell centre to the nearest free/occupied boundary.
+
+    Cell-centre distances to the nearest cell of the other kind, less half a cell (exact for a
+    boundary along the grid), so a wall's face lies at 0 and its interior is as far as the
+    free side: an end point deep inside an obstacle is as unlikely as one deep in free space.
+    """
+    from scipy.ndimage import distance_transform_edt  # lazy: the probe has no scipy
+
+    occupied = grid_map.occupied
+    if not occupied.any():
+        return np.full(occupied.shape, np.inf)
+    to_obstacle = grid_map.distance_to_obstacle()
+    to_free = distance_transform_edt(occupied) * grid_map.resolution if (~occupied).any() else 0.0
+    d = np.where(occupied, to_free, to_obstacle)
+    return np.maximum(d - 0.5 * grid_map.resolution, 0.0)
 
 
 @dataclass(frozen=True)
 class RangeBeamModelParams:
-    """Range beam model (nav2_amcl names)."""
+    """Range beam model (nav2_amcl names); the four weights are normalised to sum 1."""
 
     z_hit: float = 0.8
     """Weight of the Gaussian about the ray-cast range."""
     z_short: float = 0.05
     """Weight of the exponential short-reading term (unmapped obstacles)."""
     z_max: float = 0.05
-    """Weight of max-range readings."""
+    """Probability of no return (max-range reading) whatever the map says."""
     z_rand: float = 0.1
-    """Weight of the uniform random-reading term."""
+    """Weight of the uniform random-reading density 1 / max_range."""
     sigma_hit: float = 0.05
     """Std of the range about the ray-cast range [m]."""
     lambda_short: float = 0.1
@@ -165,41 +209,58 @@ class RangeBeamModelParams:
 
 
 class RangeBeamModel:
+    """Density [1/m] of a returned range z < max_range, or probability of no return.
+
+    hit: z_hit N(z; z*, sigma) / (1 - Phi(-z* / sigma)), z* the ray-cast range clipped to
+    max_range (the Gaussian truncated at 0; its mass beyond max_range is a no return);
+    short: z_short lambda exp(-lambda z) / (1 - exp(-lambda z*)) for z < z*; rand:
+    z_rand / max_range. No return (NaN or >= max_range): z_max + z_hit's mass beyond max_range.
+    """
+
     def __init__(self, grid_map: MaterialMap, params: RangeBeamModelParams, max_range: float):
+        from scipy.special import ndtr  # lazy: the probe has no scipy
+
         self.max_range = float(max_range)
         del grid_map  # ray casts come through ScanGeometry
         self.params = params
+        self._ndtr = ndtr
+        self._w = _normalised(params.z_hit, params.z_short, params.z_max, params.z_rand)
 
     def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
-        p = self.params
+        p, (w_hit, w_short, w_max, w_rand) = self.params, self._w
         z = geometry.obs.ranges[None, :]
+        returned = np.isfinite(z) & (z < self.max_range)
+        z = np.where(returned, z, 0.0)
         expected = np.minimum(geometry.ray_range, self.max_range)
-        measured = np.where(np.isfinite(z), np.minimum(z, self.max_range), self.max_range)
-        prob = (
-            p.z_hit
-            * np.exp(-0.5 * ((measured - expected) / p.sigma_hit) ** 2)
-            / (p.sigma_hit * np.sqrt(2 * np.pi))
+        sig, lam = p.sigma_hit, p.lambda_short
+        eta = 1.0 / np.maximum(1.0 - self._ndtr(-expected / sig), 1e-300)
+        hit = w_hit * eta * np.exp(-0.5 * ((z - expected) / sig) ** 2) / (sig * _SQRT_2PI)
+        short_mass = -np.expm1(-lam * expected)
+        short = np.where(
+            (z < expected) & (short_mass > 0),
+            w_short * lam * np.exp(-lam * z) / np.maximum(short_mass, 1e-300),
+            0.0,
         )
-        short = measured < expected
-        prob = prob + np.where(
-            short, p.z_short * p.lambda_short * np.exp(-p.lambda_short * measured), 0.0
-        )
-        prob = prob + np.where(measured >= self.max_range, p.z_max, 0.0)
-        return prob + p.z_rand / self.max_range
+        density = hit + short + w_rand / self.max_range
+        no_return = w_max + w_hit * eta * self._ndtr((expected - self.max_range) / sig)
+        return np.where(returned, density, no_return)
 
 
 @dataclass(frozen=True)
 class MaterialBeamModelParams:
-    """Material beam model: the hit material's spectral likelihood, mixed with z_rand."""
+    """Material beam model: the outcome under the hit material, mixed with an unexpected object.
+
+    z_hit and z_rand are normalised to sum 1."""
 
     z_hit: float = 0.9
-    """Weight of the spectral likelihood of the expected material."""
+    """Weight of the outcome the map predicts for the first obstacle on the ray."""
     z_rand: float = 0.1
-    """Weight of the constant random-reading term (unmapped clutter, wrong labels)."""
+    """Weight of an unexpected object (unmapped clutter, wrong labels), whatever the map says:
+    a foreign spectrum or no spectrum with equal odds."""
     p_unexpected: float = 0.05
-    """Likelihood of a spectrum where the map expects nothing within range."""
+    """Probability of a spectrum where the map expects nothing within range."""
     p_missed: float = 0.05
-    """Likelihood of no spectrum where the map expects a material within range."""
+    """Probability of no spectrum where the map expects a material within range."""
 
     def __post_init__(self) -> None:
         _check_mixture(self.z_hit, self.z_rand)
@@ -209,23 +270,50 @@ class MaterialBeamModelParams:
 
 
 class MaterialBeamModel:
-    def __init__(self, grid_map: MaterialMap, params: MaterialBeamModelParams, max_range: float):
+    def __init__(
+        self,
+        grid_map: MaterialMap,
+        params: MaterialBeamModelParams,
+        max_range: float,
+        foreign_likelihood: float = 0.2,
+    ):
         self.max_range = float(max_range)
         del grid_map
         self.params = params
+        self.foreign_likelihood = float(foreign_likelihood)
 
     def table(self, obs: Observation) -> np.ndarray:
         """(R, M + 1): P(reading r | first obstacle of category c); c = 0 none, c = k + 1 material k.
 
-        The model is categorical: each beam's probability is one entry of this small table,
-        indexed by ``categories``; the spectra were compared with the library once per reading.
+        With h = z_hit, u = z_rand (normalised), f = foreign_likelihood and L the library
+        likelihoods; a spectrum's densities share one unknown factor, dropped:
+
+        ============  ===========================  ==================================
+        expected      spectrum                     no spectrum
+        ============  ===========================  ==================================
+        material k    h (1 - p_missed) L_rk + u f/2    h p_missed + u/2
+        nothing       h p_unexpected f + u f/2         h (1 - p_unexpected) + u/2
+        ============  ===========================  ==================================
+
+        Each expected category's outcomes sum to 1 (a library density, like the foreign
+        one, integrates to the shared factor). Rows without material evidence (laser off,
+        flagged invalid, none of the library) are 1. The model is categorical: each beam's
+        probability is one entry of this small table, indexed by ``categories``.
         """
         p = self.params
+        h, u = _normalised(p.z_hit, p.z_rand)
+        f = self.foreign_likelihood
+        has = obs.has_spectrum[:, None]
         m = obs.material_likelihood.shape[1]
         table = np.empty((obs.count, m + 1))
-        table[:, 0] = np.where(obs.has_spectrum, p.p_unexpected, 1.0)
-        table[:, 1:] = np.where(obs.has_spectrum[:, None], obs.material_likelihood, p.p_missed)
-        return p.z_hit * table + p.z_rand
+        table[:, :1] = np.where(
+            has, h * p.p_unexpected * f + u * f / 2, h * (1 - p.p_unexpected) + u / 2
+        )
+        table[:, 1:] = np.where(
+            has, h * (1 - p.p_missed) * obs.material_likelihood + u * f / 2, h * p.p_missed + u / 2
+        )
+        table[~obs.evidence] = 1.0
+        return table
 
     @staticmethod
     def categories(geometry: ScanGeometry) -> np.ndarray:
@@ -253,12 +341,12 @@ class MaterialBeamModel:
 
 @dataclass(frozen=True)
 class MaterialLikelihoodFieldModelParams:
-    """Material likelihood field (paper Eq. 13): needs measured ranges."""
+    """Material likelihood field (paper Eq. 13): needs measured ranges; z's normalised."""
 
     z_hit: float = 0.9
-    """Weight of the spectral-likelihood-weighted material fields at the end point."""
+    """Weight of the materials near the end point."""
     z_rand: float = 0.1
-    """Weight of the constant random-reading term."""
+    """Weight of an unexpected object (a foreign spectrum) whatever the map says."""
     sigma_hit: float = 0.05
     """Std of the end point's distance to the nearest cell of a material [m]."""
 
@@ -269,39 +357,55 @@ class MaterialLikelihoodFieldModelParams:
 
 
 class MaterialLikelihoodFieldModel:
-    """P = z_hit * sum_k w_rk exp(-d_k(end)^2 / 2 sigma^2) + z_rand, w_r = L_r / sum(L_r)."""
+    """P = z_hit [sum_k a_k L_rk + (1 - sum_k a_k) f] + z_rand f for a reading with a spectrum
+    and a range, f = foreign_likelihood.
+
+    a_k = g_k / max(1, sum_j g_j), g_k = exp(-d_k(end)^2 / 2 sigma^2): how much the end point
+    lies on material k; away from every material the surface is unmapped (foreign). The
+    spectrum likelihoods L are never normalised across materials. Other readings: P = 1.
+    """
 
     def __init__(
-        self, grid_map: MaterialMap, params: MaterialLikelihoodFieldModelParams, max_range: float
+        self,
+        grid_map: MaterialMap,
+        params: MaterialLikelihoodFieldModelParams,
+        max_range: float,
+        foreign_likelihood: float = 0.2,
     ):
         self.max_range = float(max_range)
         self.params = params
         self.map = grid_map
+        self.foreign_likelihood = float(foreign_likelihood)
         m = grid_map.spectra.shape[0]
         fields = np.zeros((m, grid_map.height, grid_map.width), dtype=np.float32)
         for k in range(m):
             if np.any(grid_map.material_id == k):
                 d = grid_map.distance_to_material(k)
                 fields[k] = np.exp(-0.5 * (d / params.sigma_hit) ** 2)
+        fields /= np.maximum(fields.sum(axis=0), 1.0)
         # (H, W, M): one gather per end point fetches every material's value.
         self._fields = np.ascontiguousarray(np.moveaxis(fields, 0, -1))
 
     def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
-        p = self.params
+        h, u = _normalised(self.params.z_hit, self.params.z_rand)
+        f = self.foreign_likelihood
         obs = geometry.obs
-        usable = obs.has_spectrum & np.isfinite(obs.ranges) & (obs.ranges < self.max_range)
-        lik = obs.material_likelihood
-        totals = lik.sum(axis=1, keepdims=True)
-        weights = np.divide(lik, totals, out=np.zeros_like(lik), where=totals > 0)
+        usable = (
+            obs.evidence
+            & obs.has_spectrum
+            & np.isfinite(obs.ranges)
+            & (obs.ranges < self.max_range)
+        )
         end = geometry.end_points.reshape(-1, 2)
         finite = np.all(np.isfinite(end), axis=1)
         cells = self.map.world_to_cell(np.where(finite[:, None], end, 0.0))
         inside = finite & self.map.in_bounds(cells)
-        values = np.zeros((end.shape[0], weights.shape[1]), dtype=np.float64)
+        values = np.zeros((end.shape[0], self._fields.shape[-1]), dtype=np.float64)
         values[inside] = self._fields[cells[inside, 1], cells[inside, 0]]
         n, r = geometry.end_points.shape[:2]
-        mixed = np.einsum("nrm,rm->nr", values.reshape(n, r, -1), weights)
-        prob = p.z_hit * mixed + p.z_rand
+        values = values.reshape(n, r, -1)
+        on_library = np.einsum("nrm,rm->nr", values, obs.material_likelihood)
+        prob = h * (on_library + (1.0 - values.sum(axis=-1)) * f) + u * f
         return np.where(usable[None, :], prob, 1.0)
 
 
@@ -317,3 +421,8 @@ def sum_rows(table: np.ndarray, category: np.ndarray) -> np.ndarray:
 def _check_mixture(*weights: float) -> None:
     if any(w < 0 for w in weights) or sum(weights) <= 0:
         raise ValueError(f"mixture weights: must be >= 0 with a positive sum, got {weights}")
+
+
+def _normalised(*weights: float) -> tuple[float, ...]:
+    total = float(sum(weights))
+    return tuple(float(w) / total for w in weights)

@@ -300,6 +300,8 @@ def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:
     """The engine's ``Scan`` of ``msg``: stamps in seconds, spectra on the map's ``axis``.
 
     Spectra on another axis are resampled linearly (bins outside the probe's axis read 0).
+    A scan with ``laser_power_mw == 0`` is a laser-off scan: its readings carry no material
+    evidence (their ranges still count).
     """
     counts = np.asarray(msg.spectra, dtype=np.float64)
     if not msg.axis.same_as(axis):
@@ -310,6 +312,7 @@ def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:
         ranges=np.asarray(msg.ranges, dtype=np.float64),
         counts=counts,
         has_spectrum=np.asarray(msg.has_spectrum, dtype=bool),
+        laser_on=msg.laser_power_mw > 0,
     )
 
 

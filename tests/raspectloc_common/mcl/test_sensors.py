@@ -72,14 +72,28 @@ class TestSensorModelContract:
 
 def test_material_beam_table_and_none_category(room):
     params = MaterialBeamModelParams(z_hit=0.9, z_rand=0.1, p_unexpected=0.05, p_missed=0.2)
-    model = MaterialBeamModel(room, params, 12.0)
+    model = MaterialBeamModel(room, params, 12.0, foreign_likelihood=0.2)
     obs = _observation(has=[True, True, False, True])
     table = model.table(obs)
     assert table.shape == (4, 5)
-    assert table[2, 0] == pytest.approx(0.9 * 1.0 + 0.1)  # nothing read, nothing expected
-    assert table[2, 1] == pytest.approx(0.9 * 0.2 + 0.1)  # nothing read, a material expected
-    assert table[0, 0] == pytest.approx(0.9 * 0.05 + 0.1)  # a spectrum where nothing is expected
-    assert table[0, 2] == pytest.approx(0.9 * 0.9 + 0.1)  # reading 0 saw material 1
+    out_spectrum, out_none = 0.1 * 0.2 / 2, 0.1 / 2  # the unexpected object's two outcomes
+    assert table[2, 0] == pytest.approx(0.9 * 0.95 + out_none)  # nothing read, nothing expected
+    assert table[2, 1] == pytest.approx(0.9 * 0.2 + out_none)  # nothing read, a material expected
+    # A spectrum where nothing is expected: an unmapped surface, foreign density.
+    assert table[0, 0] == pytest.approx(0.9 * 0.05 * 0.2 + out_spectrum)
+    assert table[0, 2] == pytest.approx(0.9 * 0.8 * 0.9 + out_spectrum)  # reading 0 saw material 1
+
+
+def test_material_beam_outcomes_are_normalised(room):
+    """Per expected category, P(no spectrum) + P(spectrum) = 1, a library or the foreign density
+    integrating to the shared factor (L = f = 1 stands for that integral)."""
+    params = MaterialBeamModelParams(z_hit=0.7, z_rand=0.2, p_unexpected=0.1, p_missed=0.3)
+    model = MaterialBeamModel(room, params, 12.0, foreign_likelihood=1.0)
+    obs = Observation(
+        np.zeros((2, 3)), BEARINGS[:2], RANGES[:2], np.array([True, False]), np.ones((2, 4))
+    )
+    table = model.table(obs)
+    np.testing.assert_allclose(table[0] + table[1], 1.0, rtol=1e-12)
 
 
 def test_short_probe_range_expects_nothing(room):
@@ -90,15 +104,16 @@ def test_short_probe_range_expects_nothing(room):
 
 
 def test_range_models_ignore_readings_without_range(room):
-    # 2.99 m north ends inside the wall's cell (y in [6.0, 6.1)): distance 0 on the field,
-    # which is sampled per cell.
+    # 2.99 m north ends inside the wall's cell (y in [6.0, 6.1)): half a cell (0.05 m) from the
+    # wall's face on the field, which is sampled per cell; the Gaussian is a density [1/m].
     obs = _observation(ranges=[np.nan, 2.99, np.nan, np.nan])
     geo = ScanGeometry(_poses(), obs, PanoramaCache(room, 360, 12.0))
     p = RangeLikelihoodFieldModel(room, RangeLikelihoodFieldModelParams(), 12.0).probabilities(geo)
     np.testing.assert_array_equal(p[:, [0, 2, 3]], 1.0)
     params = RangeLikelihoodFieldModelParams(z_hit=0.9, z_rand=0.1, sigma_hit=0.05)
     p = RangeLikelihoodFieldModel(room, params, 12.0).probabilities(geo)
-    assert p[0, 1] == pytest.approx(0.9 + 0.1 / 12.0, rel=1e-9)
+    gauss = np.exp(-0.5) / (0.05 * np.sqrt(2 * np.pi))
+    assert p[0, 1] == pytest.approx(0.9 * gauss + 0.1 / 12.0, rel=1e-9)
     assert p[2, 1] < 0.1  # the shifted particle's beam ends 0.5 m short of the wall
 
 
@@ -136,3 +151,92 @@ def test_mixture_weights_checked():
         MaterialBeamModelParams(z_hit=-1.0)
     with pytest.raises(ValueError, match="sigma_hit"):
         RangeLikelihoodFieldModelParams(sigma_hit=0.0)
+
+
+def _beam_along(pose, bearing, ranges):
+    """Geometry for one particle reading ``ranges`` (K,) along one bearing (a fine range grid)."""
+    k = ranges.size
+    obs = Observation(
+        np.zeros((k, 3)), np.full(k, bearing), ranges, np.zeros(k, bool), np.zeros((k, 4))
+    )
+    return obs
+
+
+@pytest.mark.parametrize("bearing", [0.0, np.pi / 2, 2.5])
+def test_range_beam_density_and_no_return_sum_to_one(room, bearing):
+    from scipy.integrate import quad
+
+    model = RangeBeamModel(room, RangeBeamModelParams(), 12.0)
+    cache = PanoramaCache(room, 360, 12.0)
+
+    def p_at(z):
+        obs = _beam_along(TRUE_POSE, bearing, np.array([z]))
+        return float(model.probabilities(ScanGeometry(TRUE_POSE[None, :], obs, cache))[0, 0])
+
+    expected = float(
+        ScanGeometry(
+            TRUE_POSE[None, :], _beam_along(TRUE_POSE, bearing, np.array([1.0])), cache
+        ).ray_range[0, 0]
+    )
+    total, _ = quad(p_at, 0.0, 12.0, points=[expected], limit=200)
+    assert total + p_at(np.nan) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_range_beam_nothing_in_range_is_normalised_too(room):
+    from scipy.integrate import quad
+
+    model = RangeBeamModel(room, RangeBeamModelParams(), 3.0)  # every wall beyond 3 m east
+    cache = PanoramaCache(room, 360, 3.0)
+
+    def p_at(z):
+        obs = _beam_along(TRUE_POSE, 0.0, np.array([z]))
+        return float(model.probabilities(ScanGeometry(TRUE_POSE[None, :], obs, cache))[0, 0])
+
+    total, _ = quad(p_at, 0.0, 3.0, points=[2.9], limit=200)
+    assert total + p_at(np.nan) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_range_likelihood_field_density_integrates_to_one_across_a_wall(room):
+    """Along a beam to the east wall (its face at x = 8.0, the map's edge at 8.1) the density
+    integrates to about 1 over [0, max_range]: z_hit's Gaussian once across the surface (the
+    field is sampled per 0.1 m cell, hence the tolerance) plus z_rand."""
+    model = RangeLikelihoodFieldModel(room, RangeLikelihoodFieldModelParams(), 12.0)
+    dz = 0.001
+    z = np.arange(dz / 2, 12.0, dz)
+    obs = _beam_along(TRUE_POSE, 0.0, z)
+    p = model.probabilities(ScanGeometry(TRUE_POSE[None, :], obs, PanoramaCache(room, 360, 12.0)))
+    assert np.sum(p) * dz == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_foreign_spectrum_is_no_vote(room):
+    """The none-of-the-library reading (evidence False) gives every particle the same P, whatever
+    material its ray hits, in both material models; with it as evidence, it would not."""
+    rng = np.random.default_rng(3)
+    poses = np.column_stack(
+        [rng.uniform(0.5, 7.5, 50), rng.uniform(0.5, 5.5, 50), rng.uniform(-3, 3, 50)]
+    )
+    obs = _observation()
+    foreign = Observation(
+        obs.offsets, obs.bearings, obs.ranges, obs.has_spectrum,
+        np.full((4, 4), 0.05), evidence=np.array([False, True, True, True]),
+    )  # fmt: skip
+    for cls, params in MODELS[:2]:
+        model = cls(room, params, 12.0)
+        p = model.probabilities(ScanGeometry(poses, foreign, PanoramaCache(room, 360, 12.0)))
+        np.testing.assert_array_equal(p[:, 0], p[0, 0])
+        assert np.ptp(p[:, 1]) > 0  # the other readings still tell particles apart
+
+
+def test_material_likelihood_field_is_not_normalised_across_materials(room):
+    """A spectrum equally unlike every material (L = 0.05 everywhere) no longer becomes a full
+    vote: particles whose end points sit on different materials get the same P."""
+    model = MaterialLikelihoodFieldModel(room, MaterialLikelihoodFieldModelParams(), 12.0)
+    obs = Observation(
+        np.zeros((1, 3)), np.array([0.0]), np.array([3.95]), np.array([True]),
+        np.full((1, 4), 0.05),
+    )  # fmt: skip
+    east, west = np.array([4.05, 3.05, 0.0]), np.array([4.05, 3.05, np.pi])  # walls B, D
+    p = model.probabilities(
+        ScanGeometry(np.stack([east, west]), obs, PanoramaCache(room, 360, 12.0))
+    )
+    assert p[0, 0] == pytest.approx(p[1, 0])
