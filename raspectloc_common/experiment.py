@@ -3,9 +3,11 @@ against the truth.
 
 This is the fast, deterministic path for tests and benchmarks (``raspectloc localise``). The
 filter is fed exactly as the localiser service feeds it: odometry samples up to each scan's
-last reading, then the scan. Scans the filter's update gate would skip are never synthesised
-(scan i's noise depends only on (seed, i), so skipping them changes nothing), and the time
-spent synthesising is counted apart from the filter's own time.
+last reading, the lidar scans up to it, then the scan. Scans the filter's update gate would
+skip are not synthesised unless the filter accumulates readings (scan i's noise depends only
+on (seed, i), so skipping them changes nothing); of the lidar scans only the one an update
+uses is synthesised (the engine would drop the others, see ``mcl.lidar``). The time spent
+synthesising is counted apart from the filter's own time.
 
 Random streams (all from ``SeedSequence(seed, spawn_key=...)``): the scenario uses keys 0-2,
 the initial-pose offset key 3, the filter key 4.
@@ -26,6 +28,7 @@ from raspectloc_common.config import from_mapping, to_mapping
 from raspectloc_common.errors import ConfigError, TrajectoryError
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.filter import MaterialMcl, Scan
+from raspectloc_common.mcl.lidar import LidarSweep
 from raspectloc_common.mcl.params import FilterParams
 from raspectloc_common.metrics import ate, rpe
 from raspectloc_common.sim.presets import SimPreset
@@ -58,7 +61,11 @@ class RunResult:
 def filter_params_for(preset: SimPreset, **overrides: Any) -> FilterParams:
     """FilterParams from the preset's ``filter`` section, its probe range, then ``overrides``.
 
-    The preset section may give alpha1..alpha4 flat (they go to ``motion``).
+    The preset section may give alpha1..alpha4 flat (they go to ``motion``). Unless the section
+    or ``overrides`` set them: ``probe_mount`` is the preset's nominal probe mount (what the
+    robot's description says), ``lidar_mount`` and ``lidar_max_range`` the preset's lidar's (a
+    lidar's mount is known exactly), and ``accumulate_readings`` is on for a rotating probe
+    (its readings trickle in between updates) and off for sweeps (AMCL's gating).
     """
     section = dict(preset.filter)
     motion = {k: section.pop(k) for k in _MOTION_KEYS if k in section}
@@ -67,7 +74,16 @@ def filter_params_for(preset: SimPreset, **overrides: Any) -> FilterParams:
         base = replace(
             base, motion=from_mapping(type(base.motion), motion, f"preset {preset.name}: filter")
         )
-    base = replace(base, max_range=preset.probe.max_range_m)
+    derived: dict[str, Any] = {
+        "max_range": preset.probe.max_range_m,
+        "probe_mount": tuple(preset.mount.nominal),
+        "lidar_mount": tuple(preset.lidar.mount),
+        "lidar_max_range": preset.lidar.max_range_m,
+        "accumulate_readings": preset.scan.mode == "rotating",
+    }
+    base = replace(
+        base, **{k: v for k, v in derived.items() if k == "max_range" or k not in section}
+    )
     known = {f.name for f in fields(FilterParams)}
     for key in overrides:
         if key not in known:
@@ -113,6 +129,7 @@ def run_scenario(
     stamps, poses, stds = [], [], []
     sim_s = filter_s = 0.0
     fed = 0
+    lidar = _LidarFeed(scenario, mcl)
     total = len(schedule)
     for i in range(total):
         # The readings carry the probe's clock, which may run ahead of the odometry's.
@@ -123,10 +140,13 @@ def run_scenario(
             fed = upto
         if progress is not None:
             progress(i + 1, total)
-        if not mcl.needs_update(t_end):
+        update = mcl.needs_update(t_end)
+        if not update and not params.accumulate_readings:
             mcl.skip_gated_scan()
             continue
         t1 = time.perf_counter()
+        if update:
+            lidar.feed_upto(t_end)
         readings = scenario.scan(i)
         t2 = time.perf_counter()
         result = mcl.process_scan(
@@ -167,7 +187,7 @@ def run_scenario(
         "metrics": _metrics(truth, estimate),
         "updates": int(mcl.counters["updates"]),
         "final_error_m": float(errors[-1]),
-        "counters": dict(mcl.counters),
+        "counters": {**mcl.counters, "lidar_scans_synthesised": lidar.synthesised},
         "timing": {
             "filter_wall_s": filter_s,
             "filter_setup_s": setup_s,
@@ -180,6 +200,30 @@ def run_scenario(
         },
     }  # fmt: skip
     return RunResult(estimate, report, errors)
+
+
+class _LidarFeed:
+    """The scenario's lidar scans to the engine, in time order: at an update, the newest scan
+    at or before its stamp is synthesised and added (the engine would use no other)."""
+
+    def __init__(self, scenario: Scenario, mcl: MaterialMcl) -> None:
+        self.scenario = scenario
+        self.mcl = mcl
+        self.stamps = scenario.lidar_stamps if mcl.lidar_range_model is not None else np.empty(0)
+        self.next = 0
+        self.synthesised = 0
+
+    def feed_upto(self, t_end: float) -> None:
+        upto = int(np.searchsorted(self.stamps, t_end, side="right"))
+        if upto <= self.next:
+            return
+        self.next = upto
+        scan = self.scenario.lidar_scan(upto - 1)
+        self.synthesised += 1
+        lidar = self.scenario.preset.lidar
+        self.mcl.add_lidar(
+            LidarSweep(scan.stamp, scan.angles, scan.ranges, lidar.range_min_m, lidar.max_range_m)
+        )
 
 
 def _metrics(truth: Trajectory, estimate: Trajectory) -> dict[str, Any]:

@@ -5,6 +5,11 @@ gating on odometry -> motion update -> preprocessing and spectral matching (once
 against the M library spectra) -> sensor models -> log-weight update -> estimate -> resampling
 (when the effective sample size drops) with optional augmented-MCL injection. It knows nothing
 of Zenoh: the offline runner and the localiser service feed it the same way.
+
+Inputs besides probe scans: odometry (``add_odometry``) and lidar scans (``add_lidar``, the
+range model's input when ``range_source`` allows, see ``lidar``). With ``accumulate_readings``
+the readings of gated scans wait in a bounded buffer (``readings``) and join the next update.
+Sensor mounts (``probe_mount``, ``lidar_mount``) place every ray at the sensor (``observation``).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -27,11 +33,13 @@ from raspectloc_common.mcl.estimate import (
     analyse_modes,
     weighted_estimate,
 )
+from raspectloc_common.mcl.lidar import LidarQueue, LidarSweep
 from raspectloc_common.mcl.motion import OdometryMotionModel
-from raspectloc_common.mcl.observation import Observation
+from raspectloc_common.mcl.observation import Observation, sensor_offsets
 from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
 from raspectloc_common.mcl.panorama import PanoramaCache
 from raspectloc_common.mcl.params import FilterParams
+from raspectloc_common.mcl.readings import Readings, ReadingsBuffer
 from raspectloc_common.mcl.resampling import (
     effective_sample_size,
     kld_resample,
@@ -116,7 +124,20 @@ class MaterialMcl:
         library = preprocessor.apply(np.array(grid_map.spectra))
         self.similarity = Similarity(params.function, library, grid_map.axis, params.similarity)
         self.cache = PanoramaCache(grid_map, params.panorama_bins, params.max_range)
-        self.range_model = self._range_model() if params.uses_range else None
+        self.range_model = self._range_model(params.max_range) if params.uses_range else None
+        # The lidar's own range model and panoramas (its range is not the probe's).
+        self.lidar_range_model = (
+            self._range_model(params.lidar_max_range) if params.uses_lidar else None
+        )
+        self.lidar_cache = (
+            PanoramaCache(grid_map, params.panorama_bins, params.lidar_max_range)
+            if params.uses_lidar and params.range_model == "beam"
+            else self.cache
+        )
+        self.lidar = LidarQueue(
+            params.lidar_beams, params.lidar_max_range, params.lidar_max_age_s, params.lidar_mount
+        )
+        self.readings = ReadingsBuffer(params.buffer_max_readings, params.buffer_max_age_s)
         self.material_model = self._material_model() if params.uses_material else None
         self.odometry = OdometryBuffer(params.odometry_buffer_s)
         self._free_cells = grid_map.free_cells()
@@ -145,12 +166,15 @@ class MaterialMcl:
         cell = self.map.cell_to_world(self._free_cells[:1])[0]
         poses = np.array([[cell[0], cell[1], 0.0], [cell[0], cell[1], 1.0]])
         m = self.similarity.m
-        for offsets in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
+        for motion in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
             obs = Observation(
-                offsets=offsets, bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
+                offsets=sensor_offsets(motion, self.params.probe_mount), bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
                 has_spectrum=np.array([True, False]), material_likelihood=np.full((2, m), 0.5),
             )  # fmt: skip
             self._log_likelihood(poses, obs)
+            if self.lidar_range_model is not None:
+                sweep = LidarSweep(0.0, np.array([0.0, 1.0]), np.array([1.0, np.nan]))
+                self._log_likelihood(poses, obs, self.lidar.observation(sweep, motion[1]))
 
     # -- initialisation -------------------------------------------------------------------
     def initialise_gaussian(self, mean: np.ndarray, sigma: np.ndarray) -> None:
@@ -197,6 +221,17 @@ class MaterialMcl:
         continuous across the step (the localiser's OdometryFeeder does) for the particles not
         to move."""
         self.odometry = OdometryBuffer(self.odometry.horizon_s)
+        # Buffered readings and lidar scans carry stamps of the old time line.
+        self.counters["readings_dropped_clock"] += len(self.readings)
+        self.readings.clear()
+        self._lidar_counted(self.lidar.clear)
+
+    def add_lidar(self, sweep: LidarSweep) -> None:
+        """Queue a lidar scan for the range model (ignored when the filter does not use it)."""
+        if self.lidar_range_model is None:
+            self.counters["lidar_scans_ignored"] += 1
+            return
+        self._lidar_counted(lambda: self.lidar.add(sweep))
 
     def needs_update(self, stamp: float) -> bool:
         """Whether a scan whose latest reading is at ``stamp`` would pass the update gate."""
@@ -212,7 +247,8 @@ class MaterialMcl:
 
     def skip_gated_scan(self) -> None:
         """Count a scan that the caller did not pass in because ``needs_update`` said no (the
-        offline runner then need not synthesise it); the same counters ``process_scan`` keeps."""
+        offline runner then need not synthesise it when readings are not accumulated); the same
+        counters ``process_scan`` keeps."""
         self.counters["scans"] += 1
         self.counters["scans_gated"] += 1
 
@@ -226,6 +262,10 @@ class MaterialMcl:
             return None
         if not self.needs_update(scan.stamp):
             self.counters["scans_gated"] += 1
+            if self.params.accumulate_readings:
+                start = time.perf_counter()
+                self._buffer(self._match(scan))
+                self.timing["preprocess_match_s"] += time.perf_counter() - start
             return None
         start = time.perf_counter()
         odom_ref = self.odometry.at([scan.stamp])[0]
@@ -233,12 +273,18 @@ class MaterialMcl:
             self.poses = self.motion.sample(self.poses, self._last_odom, odom_ref, self.rng)
         self._last_odom = odom_ref
         t_motion = time.perf_counter()
-        obs = self._observe(scan, odom_ref)
+        readings = self._match(scan)
+        if self.params.accumulate_readings:
+            readings = self._with_buffered(readings)
+        obs = self._observation(readings, odom_ref)
+        ranges = self._lidar_observation(scan.stamp, odom_ref)
         t_observe = time.perf_counter()
+        self.counters["readings_used"] += obs.count
         if self._prior is not None and self.params.anneal_first_update:
-            result = self._anneal(obs, scan.stamp)
+            result = self._anneal(obs, scan.stamp, ranges)
         else:
-            result = self._weigh_and_resample(self._log_likelihood(self.poses, obs), scan.stamp)
+            log_lik = self._log_likelihood(self.poses, obs, ranges)
+            result = self._weigh_and_resample(log_lik, scan.stamp)
         self._prior = None
         end = time.perf_counter()
         self.timing["motion_s"] += t_motion - start
@@ -249,11 +295,12 @@ class MaterialMcl:
 
     # -- update steps ---------------------------------------------------------------------
     def _observe(self, scan: Scan, odom_ref: np.ndarray) -> Observation:
+        """``scan`` alone (no buffered readings) as the sensor models see it at ``odom_ref``."""
+        return self._observation(self._match(scan), odom_ref)
+
+    def _match(self, scan: Scan) -> Readings:
+        """The scan's readings matched against the library (once per reading, pose-free)."""
         stamps = np.asarray(scan.stamps, dtype=np.float64)
-        if np.all(stamps == stamps[0]):
-            offsets = np.zeros((stamps.size, 3))
-        else:
-            offsets = relative(odom_ref, self.odometry.at(stamps))
         evidence = np.full(stamps.size, bool(scan.laser_on))
         if scan.valid is not None:
             evidence &= np.asarray(scan.valid, dtype=bool)
@@ -274,20 +321,100 @@ class MaterialMcl:
             foreign = has & (likelihood.max(axis=1) < self.params.foreign_likelihood)
             evidence &= ~foreign
             self.counters["readings_foreign"] += int(foreign.sum())
+        bearings = np.asarray(scan.bearings, dtype=np.float64)
+        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        return Readings(stamps, bearings, ranges, has, likelihood, evidence)
+
+    def _buffer(self, readings: Readings) -> None:
+        before = (self.readings.dropped_count, self.readings.dropped_age)
+        self.readings.add(readings)
+        self.counters["readings_buffered"] += len(readings)
+        self.counters["readings_dropped_buffer"] += self.readings.dropped_count - before[0]
+        self.counters["readings_dropped_age"] += self.readings.dropped_age - before[1]
+
+    def _with_buffered(self, readings: Readings) -> Readings:
+        """``readings`` after those waiting in the buffer that odometry still covers."""
+        before = self.readings.dropped_age
+        parts = self.readings.take(float(readings.stamps.max()))
+        self.counters["readings_dropped_age"] += self.readings.dropped_age - before
+        kept = []
+        for part in parts:
+            covered = self._covered(part.stamps)
+            self.counters["readings_dropped_odometry"] += int(np.sum(~covered))
+            if covered.any():
+                kept.append(part if covered.all() else part.select(covered))
+        self.counters["readings_accumulated"] += sum(len(part) for part in kept)
+        self.counters["updates_with_accumulated"] += bool(kept)
+        return Readings.concatenate([*kept, readings])
+
+    def _covered(self, stamps: np.ndarray) -> np.ndarray:
+        span = self.odometry.span
+        if span is None:
+            return np.zeros(stamps.shape, dtype=bool)
+        return (stamps >= span[0]) & (stamps <= span[1])
+
+    def _observation(self, readings: Readings, odom_ref: np.ndarray) -> Observation:
+        """The readings placed at their stamps relative to ``odom_ref``, cast from the probe."""
+        stamps = readings.stamps
+        if np.all(stamps == stamps[0]):
+            motion = np.zeros((stamps.size, 3))
+        else:
+            motion = relative(odom_ref, self.odometry.at(stamps))
         return Observation(
-            offsets=offsets,
-            bearings=np.asarray(scan.bearings, dtype=np.float64),
-            ranges=np.asarray(scan.ranges, dtype=np.float64),
-            has_spectrum=has,
-            material_likelihood=likelihood,
-            evidence=evidence,
+            offsets=sensor_offsets(motion, self.params.probe_mount),
+            bearings=readings.bearings,
+            ranges=readings.ranges,
+            has_spectrum=readings.has_spectrum,
+            material_likelihood=readings.likelihood,
+            evidence=readings.evidence,
         )
 
-    def _log_likelihood(self, poses: np.ndarray, obs: Observation) -> np.ndarray:
-        """Log-weight update (N,) of particles ``poses`` (N, 3) for ``obs``."""
+    def _lidar_observation(self, stamp: float, odom_ref: np.ndarray) -> Observation | None:
+        """The lidar's range observation for an update at ``stamp``, None to use the probe's
+        ranges (or none: ``range_source`` lidar without a usable lidar scan)."""
+        if self.lidar_range_model is None:
+            return None
+        obs = self._lidar_counted(lambda: self.lidar.take(stamp, odom_ref, self.odometry))
+        if obs is None:
+            self.counters["updates_without_lidar"] += 1
+        return obs
+
+    def _lidar_counted(self, call: Callable[[], Any]) -> Any:
+        """``call()``, adding what it counted in the lidar queue to the filter's counters."""
+        before = dict(self.lidar.counters)
+        out = call()
+        for key, value in self.lidar.counters.items():
+            self.counters[key] += value - before.get(key, 0)
+        return out
+
+    def _log_likelihood(
+        self, poses: np.ndarray, obs: Observation, ranges: Observation | None = None
+    ) -> np.ndarray:
+        """Log-weight update (N,) of particles ``poses`` (N, 3) for the probe's ``obs`` and, if
+        given, the lidar's range observation ``ranges`` (which then replaces the probe's ranges
+        in the range model; the two sets of readings are weighed apart and multiplied)."""
+        p = self.params
+        lidar = self.params.uses_lidar and (ranges is not None or p.range_source == "lidar")
+        log_lik = self._probe_log_likelihood(poses, obs, with_range=not lidar)
+        if ranges is not None:
+            geometry = ScanGeometry(poses, ranges, self.lidar_cache)
+            log_lik = log_lik + combine(
+                self.lidar_range_model.probabilities(geometry), None, p.eps_range, 0.0,
+                p.combination, p.reading_temperature, p.fusion,
+            )  # fmt: skip
+        # A particle inside an obstacle or off the map cannot be the robot.
+        free = self.map.is_free_at(poses[:, :2])
+        return np.where(free, log_lik, log_lik - 50.0)
+
+    def _probe_log_likelihood(
+        self, poses: np.ndarray, obs: Observation, with_range: bool
+    ) -> np.ndarray:
         geometry = ScanGeometry(poses, obs, self.cache)
         p = self.params
-        if self.range_model is None and isinstance(self.material_model, MaterialBeamModel):
+        range_model = self.range_model if with_range else None
+        if range_model is None and self.material_model is None:
+            return np.zeros(poses.shape[0])
+        if range_model is None and isinstance(self.material_model, MaterialBeamModel):
             # Materials only with the beam model: a categorical model, the fast path.
             model = self.material_model
             log_lik = combine_categorical(
@@ -299,27 +426,25 @@ class MaterialMcl:
                 p.fusion,
             )
         else:
-            p_range = self.range_model.probabilities(geometry) if self.range_model else None
+            p_range = range_model.probabilities(geometry) if range_model else None
             p_material = (
                 self.material_model.probabilities(geometry) if self.material_model else None
             )
             log_lik = combine(
                 p_range,
                 p_material,
-                p.eps_range,
+                p.eps_range if range_model else 0.0,
                 p.eps_material,
                 p.combination,
                 p.reading_temperature,
                 p.fusion,
             )
-        # A particle inside an obstacle or off the map cannot be the robot.
-        free = self.map.is_free_at(poses[:, :2])
-        return np.where(free, log_lik, log_lik - 50.0)
+        return log_lik
 
-    def _anneal(self, obs: Observation, stamp: float) -> UpdateResult:
+    def _anneal(self, obs: Observation, stamp: float, ranges: Observation | None) -> UpdateResult:
         p = self.params
         poses, _, stages = anneal(
-            self.poses, lambda q: self._log_likelihood(q, obs), self._prior, self.rng,
+            self.poses, lambda q: self._log_likelihood(q, obs, ranges), self._prior, self.rng,
             p.anneal_max_stages, p.anneal_ess_ratio, p.anneal_mh_steps, p.anneal_proposal_scale,
         )  # fmt: skip
         self.poses = poses
@@ -415,11 +540,11 @@ class MaterialMcl:
         weights = np.exp(self.log_weights - self.log_weights.max())
         return analyse_modes(self.poses, weights, self.convergence)
 
-    def _range_model(self):
+    def _range_model(self, max_range: float):
         p = self.params
         if p.range_model == "beam":
-            return RangeBeamModel(self.map, p.range_beam, p.max_range)
-        return RangeLikelihoodFieldModel(self.map, p.range_likelihood_field, p.max_range)
+            return RangeBeamModel(self.map, p.range_beam, max_range)
+        return RangeLikelihoodFieldModel(self.map, p.range_likelihood_field, max_range)
 
     def _material_model(self):
         p = self.params

@@ -1,4 +1,18 @@
-"""What the sensor models see of one scan, after preprocessing and spectral matching."""
+"""What the sensor models see of one scan, after preprocessing and spectral matching.
+
+Frames. A particle p is the robot's base frame at the update's reference stamp. Reading r
+was taken with the robot at ``m_r`` (the odometry's motion from the reference stamp to the
+reading's stamp, in the base frame at the reference) and the sensor mounted at ``s`` (x, y,
+yaw) on the base; its sensor pose is ``p ⊕ m_r ⊕ s`` and ``offsets[r] = m_r ⊕ s``. The beam
+leaves the sensor pose's position along the sensor pose's yaw plus the reading's bearing.
+
+- Probe: bearings are robot-frame angles (the ProbeScan contract: motor angle plus the mount's
+  yaw, as the simulator reports them), so the probe's sensor frame is taken as (x, y, 0): the
+  ray starts at p ⊕ m_r ⊕ (x, y, 0) and runs along yaw(p) + yaw(m_r) + bearing_r. With the
+  filter's ``probe_mount`` equal to the true mount this is exactly the simulator's ray (cast
+  from truth ⊕ mount along truth yaw + mount yaw + motor angle).
+- Lidar: angles are sensor-frame (LidarScan), so the whole mount (x, y, yaw) composes.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +26,12 @@ class Observation:
     """One scan's readings, placed relative to the robot pose at the update's reference stamp.
 
     offsets : ndarray, shape (R, 3), [m, m, rad]
-        Robot pose at each reading's stamp in the robot frame at the reference stamp
-        (zeros when all readings share one stamp); a particle p sees reading r from p ⊕ offset_r.
+        Sensor pose at each reading in the robot frame at the reference stamp (the motion since
+        the reference composed with the mount, see the module docstring; zeros when all readings
+        share one stamp and the sensor sits at the base frame); particle p sees reading r from
+        p ⊕ offset_r.
     bearings : ndarray, shape (R,), [rad]
-        Probe bearing of each reading in the robot frame.
+        Bearing of each reading from the sensor pose's heading (robot frame for the probe).
     ranges : ndarray, shape (R,), [m]
         Measured range, NaN where the reading has none.
     has_spectrum : ndarray, shape (R,), bool
@@ -47,8 +63,24 @@ class Observation:
 
     @property
     def simultaneous(self) -> bool:
-        """True when every reading was taken at the reference pose (no per-reading motion)."""
-        return not np.any(self.offsets)
+        """True when every reading was taken from one sensor pose (no per-reading motion)."""
+        return self.count == 0 or bool(np.all(self.offsets == self.offsets[0]))
+
+    @property
+    def origin(self) -> np.ndarray:
+        """(3,) the sensor pose shared by every reading (meaningful when ``simultaneous``)."""
+        return self.offsets[0] if self.count else np.zeros(3)
+
+
+def sensor_offsets(
+    motion: np.ndarray, mount: np.ndarray | tuple[float, float, float]
+) -> np.ndarray:
+    """Offsets (R, 3) ``motion_r ⊕ mount`` for robot motions ``motion`` (R, 3) and a sensor
+    ``mount`` (3,) on the base; ``motion`` itself (not a copy) when the mount is zero."""
+    mount = np.asarray(mount, dtype=np.float64)
+    if not np.any(mount):
+        return motion
+    return reading_poses(motion, mount[None, :])[:, 0, :]
 
 
 def reading_poses(poses: np.ndarray, offsets: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
@@ -108,6 +109,36 @@ class FilterParams:
     """Metropolis-Hastings moves per stage."""
     anneal_proposal_scale: float = 0.5
     """MH random-walk step, as a fraction of the particle cloud's standard deviation."""
+    probe_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Pose (x, y, yaw) [m, m, rad] of the probe in the base frame (the robot description's,
+    nominal): reading r is cast from particle ⊕ offset_r ⊕ (x, y, 0) along the particle's yaw
+    plus the reading's bearing. Bearings are robot-frame angles (the ProbeScan contract: the
+    driver's motor angle plus the mount's yaw), so the yaw is not added again; it is kept so
+    that a mount is a whole pose (see ``observation``)."""
+    lidar_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Pose (x, y, yaw) [m, m, rad] of the lidar in the base frame (ROS: base_link -> laser):
+    beam k is cast from particle ⊕ offset ⊕ mount along the sensor's yaw plus its angle
+    (sensor frame, as in LidarScan)."""
+    range_source: Literal["probe", "lidar", "auto"] = "auto"
+    """Where the range model's ranges come from: the probe's readings, lidar scans, or auto
+    (the lidar when a lidar scan is available for the update, else the probe). ``paper_sum``
+    fusion pairs a range with a material likelihood per reading, so it uses the probe's."""
+    lidar_beams: int = 60
+    """Lidar beams used per update, evenly subsampled from the scan (nav2: max_beams)."""
+    lidar_max_range: float = 12.0
+    """Longest lidar range the range model trusts [m] (nav2: laser_max_range); also capped by
+    each scan's own range_max."""
+    lidar_max_age_s: float = 0.5
+    """A lidar scan is used at an update only when it is at most this much older than the
+    update's reference stamp (and never after it), and each lidar scan at most once [s]."""
+    accumulate_readings: bool = False
+    """Keep the readings of scans the update gate skips and use them at the next update, each
+    at its own stamp (False: AMCL's gating, which throws them away, as the paper's code did)."""
+    buffer_max_readings: int = 2000
+    """Most readings kept between updates; the oldest are dropped first (counted)."""
+    buffer_max_age_s: float = 10.0
+    """Readings older than this before the newest are dropped (counted) [s]; at most
+    ``odometry_buffer_s``, which must still cover them at the update."""
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -153,8 +184,43 @@ class FilterParams:
             raise ValueError(
                 f"anneal_proposal_scale: must be positive, got {self.anneal_proposal_scale}"
             )
+        self._check_sensors()
         if any(s <= 0 for s in self.recovery_sigma):
             raise ValueError(f"recovery_sigma: must be positive, got {self.recovery_sigma}")
+
+    def _check_sensors(self) -> None:
+        for name in ("probe_mount", "lidar_mount"):
+            mount = getattr(self, name)
+            if len(mount) != 3 or not all(math.isfinite(float(v)) for v in mount):
+                raise ValueError(f"{name}: expected (x, y, yaw) [m, m, rad], got {mount}")
+            object.__setattr__(self, name, tuple(float(v) for v in mount))
+        if self.range_source not in ("probe", "lidar", "auto"):
+            raise ValueError(f"range_source: unknown {self.range_source!r} (probe, lidar, auto)")
+        if self.range_source == "lidar" and self.fusion == "paper_sum":
+            raise ValueError(
+                "range_source lidar: fusion paper_sum mixes a range and a material likelihood "
+                "per probe reading; use fusion product, or range_source probe"
+            )
+        if self.lidar_beams < 1:
+            raise ValueError(f"lidar_beams: must be >= 1, got {self.lidar_beams}")
+        if not 0 < self.lidar_max_range < 65.5:
+            raise ValueError(
+                f"lidar_max_range: must lie in (0, 65.5) m, got {self.lidar_max_range}"
+            )
+        if self.lidar_max_age_s < 0:
+            raise ValueError(f"lidar_max_age_s: must be >= 0, got {self.lidar_max_age_s}")
+        if self.buffer_max_readings < 1:
+            raise ValueError(f"buffer_max_readings: must be >= 1, got {self.buffer_max_readings}")
+        if not 0 < self.buffer_max_age_s <= self.odometry_buffer_s:
+            raise ValueError(
+                f"buffer_max_age_s: must lie in (0, odometry_buffer_s = {self.odometry_buffer_s}], "
+                f"got {self.buffer_max_age_s}"
+            )
+
+    @property
+    def uses_lidar(self) -> bool:
+        """Whether lidar scans can feed the range model."""
+        return self.uses_range and self.range_source != "probe" and self.fusion != "paper_sum"
 
     def temperature_for(self, readings: int) -> float:
         """The tempered product's exponent per reading: ``reading_temperature`` whatever the

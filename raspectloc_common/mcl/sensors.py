@@ -50,9 +50,10 @@ from raspectloc_common.mcl.panorama import PanoramaCache
 
 
 class ScanGeometry:
-    """Per-update geometry shared by the models: reading poses, ray casts, end points.
+    """Per-update geometry shared by the models: sensor poses, ray casts, end points.
 
-    Each part is computed once, on first use, for particles ``poses`` (N, 3).
+    Each part is computed once, on first use, for particles ``poses`` (N, 3); ``cache`` holds
+    the panoramas the rays are read from (its range is the sensor's).
     """
 
     def __init__(self, poses: np.ndarray, obs: Observation, cache: PanoramaCache):
@@ -61,10 +62,21 @@ class ScanGeometry:
         self.cache = cache
 
     @cached_property
+    def origins(self) -> np.ndarray:
+        """(N, 3) the sensor pose per particle when every reading shares one (``simultaneous``):
+        the particle itself when that pose is the base frame's."""
+        origin = self.obs.origin
+        if not np.any(origin):
+            return self.poses
+        return reading_poses(self.poses, origin[None, :])[:, 0, :]
+
+    @cached_property
     def reading_poses(self) -> np.ndarray:
-        """(N, R, 3) probe pose per particle and reading."""
+        """(N, R, 3) sensor pose per particle and reading."""
         if self.obs.simultaneous:
-            return np.broadcast_to(self.poses[:, None, :], (self.poses.shape[0], self.obs.count, 3))
+            return np.broadcast_to(
+                self.origins[:, None, :], (self.poses.shape[0], self.obs.count, 3)
+            )
         return reading_poses(self.poses, self.obs.offsets)
 
     @cached_property
@@ -74,9 +86,10 @@ class ScanGeometry:
 
     @cached_property
     def slots(self) -> np.ndarray:
-        """Panorama row of each beam's origin cell: (N, 1) when readings share the pose, else (N, R)."""
+        """Panorama row of each beam's origin cell (the sensor's, not the particle's): (N, 1)
+        when readings share the sensor pose, else (N, R)."""
         if self.obs.simultaneous:
-            return self.cache.slots(self.poses[:, :2])[:, None]
+            return self.cache.slots(self.origins[:, :2])[:, None]
         return self.cache.slots(self.reading_poses[..., :2])
 
     @cached_property
@@ -98,7 +111,7 @@ class ScanGeometry:
             grid = self.cache.map
             return field_at_end_points(
                 field, grid.origin[0], grid.origin[1], grid.resolution,
-                np.ascontiguousarray(self.poses), self.obs.bearings, self.obs.ranges, outside,
+                np.ascontiguousarray(self.origins), self.obs.bearings, self.obs.ranges, outside,
             )  # fmt: skip
         return field_lookup(self.cache.map, field, self.end_points, outside)
 
@@ -332,7 +345,7 @@ class MaterialBeamModel:
         if obs.simultaneous:
             slots = geometry.slots[:, 0]
             total = geometry.cache.sum_simultaneous(
-                slots, geometry.poses[:, 2], obs.bearings, per_beam
+                slots, geometry.origins[:, 2], obs.bearings, per_beam
             )
             if total is not None:
                 return total

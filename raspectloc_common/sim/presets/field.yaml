@@ -96,3 +96,7 @@ filter:
   alpha2: 0.0024
   alpha3: 0.006
   alpha4: 0.00015
+  # No reading wasted: readings of scans the gate skips join the next update (the probe
+  # rotates, so a scan between updates is most of a turn). The probe and lidar mounts come
+  # from mount.nominal and lidar.mount above (raspectloc_common.experiment.filter_params_for).
+  accumulate_readings: true

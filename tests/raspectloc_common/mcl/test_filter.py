@@ -155,7 +155,9 @@ def test_vanished_weights_recover_and_say_so(room, monkeypatch):
     pre = Preprocessor(PreprocessingParams(), room.axis)
     mcl = MaterialMcl(room, replace(PARAMS, anneal_first_update=False), pre, 0)
     mcl.initialise_gaussian(np.array([4.0, 3.0, 0.0]), np.array([0.5, 0.5, 0.5]))
-    monkeypatch.setattr(mcl, "_log_likelihood", lambda poses, obs: np.full(poses.shape[0], -np.inf))
+    monkeypatch.setattr(
+        mcl, "_log_likelihood", lambda poses, obs, ranges=None: np.full(poses.shape[0], -np.inf)
+    )
     mcl.add_odometry([0.0, 1.0], np.zeros((2, 3)))
     scan = Scan(
         np.array([0.5]),
