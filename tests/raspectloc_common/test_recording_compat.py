@@ -155,10 +155,15 @@ def test_run_recording_localises_it_on_the_hotel_map(decoded):
     assert report["updates"] >= 5
     assert report["final_error_m"] < 0.3
     assert report["metrics"]["ate"]["translation_m"]["rmse"] < 0.3
-    # 0.1.0's own estimates (loc/pose) are where today's filter puts the robot, within 0.2 m.
+    # Once converged, 0.1.0's own estimates (loc/pose) are where today's filter puts the robot,
+    # within 0.2 m. The first two updates are left out: how fast a coarse start converges is the
+    # filter's behaviour, not the data's (the per-reading tempering of issue 12 makes the first
+    # update of a 36-reading scan weaker than 0.1.0's min(1, 36/R); it is 0.67 m off at the
+    # first update, 0.26 m at the second, then within 0.04 m of 0.1.0's).
     recorded = [d.message for d in decoded if d.topic == keys.LOC_POSE]
+    assert len(recorded) == 5
     stamps_ns = np.rint(result.estimate.stamps * 1e9).astype(np.int64)
-    for pose in recorded:
+    for pose in recorded[2:]:
         (k,) = np.flatnonzero(stamps_ns == pose.header.stamp_ns)
         x, y = result.estimate.poses[k, :2]
         assert np.hypot(x - pose.pose.x, y - pose.pose.y) < 0.2
