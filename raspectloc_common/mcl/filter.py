@@ -168,7 +168,7 @@ class MaterialMcl:
         m = self.similarity.m
         for motion in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
             obs = Observation(
-                offsets=sensor_offsets(motion, self.params.probe_mount), bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
+                offsets=sensor_offsets(motion, self.params.probe_frame), bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
                 has_spectrum=np.array([True, False]), material_likelihood=np.full((2, m), 0.5),
             )  # fmt: skip
             self._log_likelihood(poses, obs)
@@ -361,7 +361,7 @@ class MaterialMcl:
         else:
             motion = relative(odom_ref, self.odometry.at(stamps))
         return Observation(
-            offsets=sensor_offsets(motion, self.params.probe_mount),
+            offsets=sensor_offsets(motion, self.params.probe_frame),
             bearings=readings.bearings,
             ranges=readings.ranges,
             has_spectrum=readings.has_spectrum,

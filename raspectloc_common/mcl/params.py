@@ -218,6 +218,12 @@ class FilterParams:
             )
 
     @property
+    def probe_frame(self) -> tuple[float, float, float]:
+        """(x, y, 0): the frame the probe's robot-frame bearings are measured in (see
+        ``probe_mount``); readings are cast from particle ⊕ offset ⊕ probe_frame."""
+        return (self.probe_mount[0], self.probe_mount[1], 0.0)
+
+    @property
     def uses_lidar(self) -> bool:
         """Whether lidar scans can feed the range model."""
         return self.uses_range and self.range_source != "probe" and self.fusion != "paper_sum"

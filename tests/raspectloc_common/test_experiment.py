@@ -178,3 +178,35 @@ def test_metrics_of_a_run_shorter_than_the_rpe_step_report_no_rpe():
     out = _metrics(Trajectory(stamps, poses), Trajectory(stamps, poses + [0.01, 0.0, 0.0]))
     assert out["ate"]["translation_m"]["rmse"] == pytest.approx(0.01)
     assert out["rpe"] is None and "0.500 m" in out["rpe_note"]
+
+
+def test_the_paper_setting_is_unchanged_by_the_new_inputs(hotel, small_preset):
+    """Estimates saved from commit 0d35576 (before extrinsics, lidar and the readings buffer):
+    a sweep preset keeps AMCL's gating and the probe's ranges, bit for bit."""
+    params = filter_params_for(small_preset, particles=300)
+    assert not params.accumulate_readings and params.probe_mount == (0.0, 0.0, 0.0)
+    scenario = Scenario.build(hotel, corridor_truth(), small_preset, seed=3)
+    result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((0.5, 0.5, 0.5)))
+    poses = result.estimate.poses
+    assert len(poses) == 34 and result.report["counters"]["scans_gated"] == 67
+    np.testing.assert_allclose(
+        poses[-1], [12.9057813453319, 7.500822195119549, -0.0005370459409772543], rtol=1e-9
+    )
+    assert float(poses.sum()) == pytest.approx(525.867509216373, rel=1e-12)
+
+
+def test_a_run_with_a_lidar_uses_it_as_the_range_input(hotel, tmp_path):
+    path = tmp_path / "lidar.yaml"
+    path.write_text(
+        "base: paper\nscan:\n  bearings: 91\n  bearing_start_deg: -180\n  bearing_stop_deg: 180\n"
+        "lidar:\n  enabled: true\n  mount: [-0.05, 0.02, 0.1]\n"
+    )
+    preset = load_preset(path)
+    params = filter_params_for(preset, particles=300, eps_range=0.5, eps_material=0.5)
+    assert params.lidar_mount == (-0.05, 0.02, 0.1)
+    scenario = Scenario.build(hotel, corridor_truth(), preset, seed=3)
+    result = run_scenario(scenario, params, PreprocessingParams(), InitialPose((0.5, 0.5, 0.5)))
+    counters = result.report["counters"]
+    assert counters["lidar_scans_used"] == result.report["updates"]
+    assert counters["lidar_scans_synthesised"] == counters["lidar_scans_used"]
+    assert result.report["metrics"]["ate"]["translation_m"]["rmse"] < 0.2
