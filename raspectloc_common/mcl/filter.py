@@ -137,7 +137,9 @@ class MaterialMcl:
         self.lidar = LidarQueue(
             params.lidar_beams, params.lidar_max_range, params.lidar_max_age_s, params.lidar_mount
         )
-        self.readings = ReadingsBuffer(params.buffer_max_readings, params.buffer_max_age_s)
+        self.readings = ReadingsBuffer(
+            params.buffer_max_readings, min(params.buffer_max_age_s, params.odometry_buffer_s)
+        )
         self.material_model = self._material_model() if params.uses_material else None
         self.odometry = OdometryBuffer(params.odometry_buffer_s)
         self._free_cells = grid_map.free_cells()

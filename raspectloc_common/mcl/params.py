@@ -137,8 +137,8 @@ class FilterParams:
     buffer_max_readings: int = 2000
     """Most readings kept between updates; the oldest are dropped first (counted)."""
     buffer_max_age_s: float = 10.0
-    """Readings older than this before the newest are dropped (counted) [s]; at most
-    ``odometry_buffer_s``, which must still cover them at the update."""
+    """Readings older than this before the newest are dropped (counted) [s]; capped at
+    ``odometry_buffer_s`` (the odometry must still cover them at the update)."""
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -211,11 +211,8 @@ class FilterParams:
             raise ValueError(f"lidar_max_age_s: must be >= 0, got {self.lidar_max_age_s}")
         if self.buffer_max_readings < 1:
             raise ValueError(f"buffer_max_readings: must be >= 1, got {self.buffer_max_readings}")
-        if not 0 < self.buffer_max_age_s <= self.odometry_buffer_s:
-            raise ValueError(
-                f"buffer_max_age_s: must lie in (0, odometry_buffer_s = {self.odometry_buffer_s}], "
-                f"got {self.buffer_max_age_s}"
-            )
+        if not self.buffer_max_age_s > 0:
+            raise ValueError(f"buffer_max_age_s: must be positive, got {self.buffer_max_age_s}")
 
     @property
     def probe_frame(self) -> tuple[float, float, float]:

@@ -22,7 +22,8 @@ import numpy as np
 
 from raspectloc_common.geometry import compose, inverse, wrap_angle
 from raspectloc_common.mcl.filter import MaterialMcl, Scan
-from raspectloc_common.messages import ProbeScan
+from raspectloc_common.mcl.lidar import LidarSweep
+from raspectloc_common.messages import LidarScan, ProbeScan
 from raspectloc_common.spectra import SpectralAxis, resample
 
 
@@ -236,17 +237,19 @@ class OdometryFeeder:
 class ScanRing:
     """Drop-oldest buffer of (scan, receipt time [perf_counter s]); ``dropped`` counts losses.
 
+    Holds probe scans, and lidar scans in a ring of their own.
+
     Thread-safe: Zenoh threads ``push``, the main loop ``get``s. The bus's RingSubscription
     does not keep the receipt time, which the receipt-to-pose latency needs.
     """
 
     def __init__(self, capacity: int) -> None:
-        self._items: deque[tuple[ProbeScan, float]] = deque()
+        self._items: deque[tuple[ProbeScan | LidarScan, float]] = deque()
         self._capacity = capacity
         self._ready = threading.Condition()
         self.dropped = 0
 
-    def push(self, msg: ProbeScan) -> None:
+    def push(self, msg: ProbeScan | LidarScan) -> None:
         """Add ``msg`` stamped now, dropping the oldest when full."""
         with self._ready:
             if len(self._items) >= self._capacity:
@@ -255,7 +258,7 @@ class ScanRing:
             self._items.append((msg, time.perf_counter()))
             self._ready.notify()
 
-    def get(self, timeout: float) -> tuple[ProbeScan, float] | None:
+    def get(self, timeout: float) -> tuple[ProbeScan | LidarScan, float] | None:
         """The oldest (scan, receipt time); wait up to ``timeout`` s; None if none came."""
         with self._ready:
             if not self._ready.wait_for(lambda: bool(self._items), timeout):
@@ -313,6 +316,19 @@ def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:
         counts=counts,
         has_spectrum=np.asarray(msg.has_spectrum, dtype=bool),
         laser_on=msg.laser_power_mw > 0,
+    )
+
+
+def engine_lidar(msg: LidarScan) -> LidarSweep:
+    """The engine's ``LidarSweep`` of ``msg``: the header's stamp in seconds, the beams as they
+    are (a range outside [range_min, range_max] is no return, as in ROS; the engine applies it).
+    The message's ``mount`` is not used: the filter's ``lidar_mount`` is (see the service)."""
+    return LidarSweep(
+        stamp=ns_to_s(msg.header.stamp_ns),
+        angles=np.asarray(msg.angles, dtype=np.float64),
+        ranges=np.asarray(msg.ranges, dtype=np.float64),
+        range_min=float(msg.range_min),
+        range_max=float(msg.range_max),
     )
 
 

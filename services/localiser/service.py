@@ -32,6 +32,16 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   particles do not move across the jump); ``odometry_rebase_after`` consecutive consistent
   samples rejected for their stamps -> ``odometry_rebases`` (a new time line: the odometry buffer
   restarts). ``odometry_rejected`` is the sum of the rejections.
+- Lidar scans (``lidar/scan``, subscribed when the filter's range model takes them: eps_range > 0
+  and range_source lidar or auto), handed to the engine from the main loop before each probe
+  scan, with the scans' policy: ending at or before the last accepted one ->
+  ``lidar_rejected_order``; later than the odometry's clock can show by now ->
+  ``lidar_rejected_future``; before the oldest odometry buffered, or more than
+  ``max_scan_age_s`` before the newest odometry -> ``lidar_rejected_stale``; a full ring drops
+  the oldest: ``lidar_dropped_ring``; undecodable payloads: ``payloads_rejected_lidar``. The
+  engine counts ``lidar_scans_used`` (one at most per update, see ``mcl.lidar``) and
+  ``lidar_scans_unused``. The filter casts from its own ``lidar_mount``; a scan whose
+  ``mount`` differs is counted in ``lidar_mount_mismatch`` (logged once).
 - A non-finite estimate is never published: ``poses_non_finite`` counts the skipped ones.
 
 Poses on ``loc/pose``. At each filter update: the estimate (the heaviest particle cluster's
@@ -79,6 +89,7 @@ from raspectloc_common.messages import (
     ErrorReply,
     GlobalLocaliseRequest,
     Header,
+    LidarScan,
     Message,
     Odometry,
     ParticleCloud,
@@ -96,6 +107,7 @@ from services.localiser.feeder import (
     LatencyWindow,
     OdometryFeeder,
     ScanRing,
+    engine_lidar,
     engine_scan,
     ns_to_s,
 )
@@ -112,6 +124,13 @@ _COMMAND_WAIT_S = 5.0
 _WALL_CLOCK_SLACK_S = 3600.0
 _SCAN_REJECTIONS = ("scans_rejected_empty", "scans_rejected_order", "scans_rejected_future",
                     "scans_rejected_stale")  # fmt: skip
+_LIDAR_REJECTIONS = ("lidar_rejected_order", "lidar_rejected_future", "lidar_rejected_stale")
+_LIDAR_RING = 64  # 6.4 s of a 10 Hz lidar: drained before every probe scan
+# Engine counters reported as they are.
+_ENGINE_COUNTERS = ("readings_used", "readings_accumulated", "readings_buffered",
+                    "readings_dropped_buffer", "readings_dropped_age", "readings_dropped_odometry",
+                    "lidar_scans_used", "lidar_scans_unused", "lidar_scans_outside_odometry",
+                    "updates_without_lidar")  # fmt: skip
 
 
 class _Command:
@@ -136,6 +155,8 @@ class LocaliserService:
         seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
         self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed, p.convergence())
         self._scans = ScanRing(p.ring_capacity)
+        self._lidar = ScanRing(_LIDAR_RING)
+        self._last_lidar_ns = -1
         self._odometry: queue.SimpleQueue[tuple[Odometry, float]] = queue.SimpleQueue()
         self._truth: queue.SimpleQueue[Truth] = queue.SimpleQueue()
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
@@ -143,7 +164,8 @@ class LocaliserService:
         self.counts: dict[str, int] = dict.fromkeys(
             ("scans_processed", "scans_dropped_odometry", *_SCAN_REJECTIONS, "pose_seq",
              "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite",
-             "poses_between_updates"), 0)  # fmt: skip
+             "poses_between_updates", *_LIDAR_REJECTIONS, "lidar_accepted",
+             "lidar_mount_mismatch"), 0)  # fmt: skip
         self.scan_gaps = ArrivalGaps(p.input_gap_s)
         self.odometry_gaps = ArrivalGaps(p.input_gap_s)
         self._queryables: dict[str, Any] = {}
@@ -190,6 +212,8 @@ class LocaliserService:
     def _declare(self, bus: Bus) -> None:
         self._subs["scan"] = bus.subscribe(keys.PROBE_SCAN, ProbeScan, self.on_scan)
         self._subs["odom"] = bus.subscribe(keys.ODOM, Odometry, self.on_odometry)
+        if self.engine.lidar_range_model is not None:
+            self._subs["lidar"] = bus.subscribe(keys.LIDAR_SCAN, LidarScan, self.on_lidar)
         if self._needs_truth(self.params.initial):
             self._subs["truth"] = bus.subscribe(keys.SIM_TRUTH, Truth, self._truth.put)
         q = self._queryables
@@ -201,6 +225,10 @@ class LocaliserService:
         """Subscriber callback (Zenoh thread): note the arrival, hand the scan to the ring."""
         self.scan_gaps.note()
         self._scans.push(msg)
+
+    def on_lidar(self, msg: LidarScan) -> None:
+        """Subscriber callback (Zenoh thread): hand the lidar scan to its ring."""
+        self._lidar.push(msg)
 
     def on_odometry(self, msg: Odometry) -> None:
         """Subscriber callback (Zenoh thread): note the arrival, queue the sample with it."""
@@ -335,6 +363,7 @@ class LocaliserService:
         self.feeder.rebased = False
         self.engine.restart_odometry()
         self._last_stamp_ns = -1
+        self._last_lidar_ns = -1
         # The correction stays valid (the poses are continuous); the stamps start afresh.
         if self._anchor is not None:
             self._anchor = (self._anchor[0], self._anchor[1], -1)
@@ -371,6 +400,7 @@ class LocaliserService:
             self._drain_commands()
             self._drain_odometry(timeout=_POLL_S, bus=bus)
         self.feeder.feed(self.engine, t_end)
+        self._drain_lidar()
         scan = engine_scan(msg, self.map.axis)
         if not self.engine.odometry.covers(scan.stamps):
             self.counts["scans_dropped_odometry"] += 1
@@ -385,6 +415,42 @@ class LocaliserService:
         if result is not None:
             self._publish_update(bus, result, stamp_ns, received)
         self._publish_diagnostics(bus)
+
+    def _drain_lidar(self) -> None:
+        """Hand the queued lidar scans that pass the input policy to the engine."""
+        while (item := self._lidar.get(timeout=0.0)) is not None:
+            msg = item[0]
+            rejection = self._lidar_rejection(msg)
+            if rejection is not None:
+                self.counts[rejection] += 1
+                log.debug("lidar scan at %d ns: %s", msg.header.stamp_ns, rejection)
+                continue
+            mount = (msg.mount.x, msg.mount.y, msg.mount.yaw)
+            if not np.allclose(mount, self.config.filter.lidar_mount, atol=1e-6):
+                if self.counts["lidar_mount_mismatch"] == 0:
+                    log.warning("lidar scans say mount %s; the filter casts from lidar_mount %s",
+                                mount, self.config.filter.lidar_mount)  # fmt: skip
+                self.counts["lidar_mount_mismatch"] += 1
+            self._last_lidar_ns = msg.header.stamp_ns
+            self.counts["lidar_accepted"] += 1
+            self.engine.add_lidar(engine_lidar(msg))
+
+    def _lidar_rejection(self, msg: LidarScan) -> str | None:
+        stamp_ns = msg.header.stamp_ns
+        if stamp_ns <= self._last_lidar_ns:
+            return "lidar_rejected_order"
+        head, t = self.feeder.newest_stamp, ns_to_s(stamp_ns)
+        if head is None:
+            return None
+        if t > self.feeder.latest_plausible(time.monotonic()):
+            return "lidar_rejected_future"
+        span = self.engine.odometry.span
+        oldest = span[0] if span is not None else self.feeder.oldest_pending
+        p = self.params
+        too_old = not p.lockstep and p.max_scan_age_s > 0 and head - t > p.max_scan_age_s
+        if too_old or (oldest is not None and t < oldest):
+            return "lidar_rejected_stale"
+        return None
 
     def _scan_rejection(self, msg: ProbeScan, stamp_ns: int) -> str | None:
         """The counter of the policy that rejects ``msg`` (module docstring), None to go on."""
@@ -535,6 +601,12 @@ class LocaliserService:
             "odometry_received": self.feeder.received,
             "odometry_rejected": self.feeder.rejected,
             **{f"odometry_{k}": v for k, v in self.feeder.counts.items() if k != "received"},
+            "lidar_received": subs.get("lidar", {}).get("received", 0),
+            "lidar_accepted": c["lidar_accepted"],
+            "lidar_dropped_ring": self._lidar.dropped,
+            **{k: c[k] for k in _LIDAR_REJECTIONS},
+            "lidar_mount_mismatch": c["lidar_mount_mismatch"],
+            **{k: int(engine[k]) for k in _ENGINE_COUNTERS},
             "poses_non_finite": c["poses_non_finite"],
             "poses_between_updates": c["poses_between_updates"],
             **self._gap_counters(),

@@ -129,4 +129,4 @@ def test_mounts_from_the_preset_and_checks():
     with pytest.raises(ValueError, match="paper_sum"):
         FilterParams(range_source="lidar", fusion="paper_sum", eps_range=1.0)
     with pytest.raises(ValueError, match="buffer_max_age_s"):
-        FilterParams(buffer_max_age_s=40.0)
+        FilterParams(buffer_max_age_s=0.0)
