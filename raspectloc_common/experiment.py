@@ -254,7 +254,7 @@ def run_recording(
     start_pose: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RunResult:
-    """Run the filter over a recording's ``odom`` and ``probe/scan`` messages.
+    """Run the filter over a recording's ``odom``, ``probe/scan`` and ``lidar/scan`` messages.
 
     Scored against the recording's ``sim/truth`` when it has one. The filter starts from
     ``start_pose`` (3,) with ``init.sigma``, else from the truth's first pose plus a seeded
@@ -264,8 +264,9 @@ def run_recording(
     from raspectloc_common import keys
     from raspectloc_common.recording import iter_messages
 
-    odom_t, odom_p, truth_t, truth_p, scans = [], [], [], [], []
-    for item in iter_messages(path, keys=(keys.ODOM, keys.PROBE_SCAN, keys.SIM_TRUTH)):
+    odom_t, odom_p, truth_t, truth_p, scans, lidar = [], [], [], [], [], []
+    topics = (keys.ODOM, keys.PROBE_SCAN, keys.SIM_TRUTH, keys.LIDAR_SCAN)
+    for item in iter_messages(path, keys=topics):
         msg = item.message
         if item.topic == keys.ODOM:
             odom_t.append(msg.header.stamp_ns / 1e9)
@@ -273,6 +274,8 @@ def run_recording(
         elif item.topic == keys.SIM_TRUTH:
             truth_t.append(msg.header.stamp_ns / 1e9)
             truth_p.append((msg.pose.x, msg.pose.y, msg.pose.yaw))
+        elif item.topic == keys.LIDAR_SCAN:
+            lidar.append(msg)
         else:
             scans.append(msg)
     if len(odom_t) < 2 or not scans:
@@ -292,8 +295,15 @@ def run_recording(
     start = _recording_start(mcl, init, seed, start_pose, truth)
     stamps, poses, filter_s, fed = [], [], 0.0, 0
     scans.sort(key=lambda s: int(s.stamps_ns.max()))
+    lidar.sort(key=lambda s: s.header.stamp_ns)
+    lidar_next = 0
     for i, msg in enumerate(scans):
         stamps_s = msg.stamps_ns / 1e9
+        while lidar_next < len(lidar) and lidar[lidar_next].header.stamp_ns <= msg.stamps_ns.max():
+            sweep = lidar[lidar_next]
+            mcl.add_lidar(LidarSweep(sweep.header.stamp_ns / 1e9, sweep.angles, sweep.ranges,
+                                     sweep.range_min, sweep.range_max))  # fmt: skip
+            lidar_next += 1
         upto = min(int(np.searchsorted(odom.stamps, stamps_s.max(), side="right")) + 1, len(odom))
         if upto > fed:
             mcl.add_odometry(odom.stamps[fed:upto], odom.poses[fed:upto])
