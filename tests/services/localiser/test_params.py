@@ -82,3 +82,17 @@ def test_input_policy_reaches_the_odometry_feeder(tmp_path):
     policy = config.params.odometry_policy()
     assert (policy.max_future_s, policy.max_speed_m_s, policy.rebase_after) == (2.5, 1.5, 0)
     assert config.params.max_scan_age_s == 0
+
+
+def test_sensor_mounts_and_readings_settings_from_the_preset_or_the_deployment(tmp_path):
+    field = load_config(_cfg(tmp_path, preset="field")).filter
+    preset = load_preset("field")
+    assert field.probe_mount == tuple(preset.mount.nominal)
+    assert field.lidar_mount == tuple(preset.lidar.mount) and field.accumulate_readings
+    body = {"probe_mount": [0.2, 0.0, 0.1], "lidar_mount": [0.0, 0.1, 3.14],
+            "range_source": "lidar", "accumulate_readings": False}  # fmt: skip
+    config = load_config(_cfg(tmp_path, preset="field", filter=body)).filter
+    assert config.probe_mount == (0.2, 0.0, 0.1) and config.lidar_mount == (0.0, 0.1, 3.14)
+    assert config.range_source == "lidar" and not config.accumulate_readings
+    with pytest.raises(ConfigError, match="lidar_mount"):
+        load_config(_cfg(tmp_path, filter={"lidar_mount": [0.0, 0.1]}))
