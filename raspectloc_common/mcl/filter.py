@@ -226,14 +226,14 @@ class MaterialMcl:
         # Buffered readings and lidar scans carry stamps of the old time line.
         self.counters["readings_dropped_clock"] += len(self.readings)
         self.readings.clear()
-        self._lidar_counted(self.lidar.clear)
+        self._counted(self.lidar, self.lidar.clear)
 
     def add_lidar(self, sweep: LidarSweep) -> None:
         """Queue a lidar scan for the range model (ignored when the filter does not use it)."""
         if self.lidar_range_model is None:
             self.counters["lidar_scans_ignored"] += 1
             return
-        self._lidar_counted(lambda: self.lidar.add(sweep))
+        self._counted(self.lidar, lambda: self.lidar.add(sweep))
 
     def needs_update(self, stamp: float) -> bool:
         """Whether a scan whose latest reading is at ``stamp`` would pass the update gate."""
@@ -266,7 +266,8 @@ class MaterialMcl:
             self.counters["scans_gated"] += 1
             if self.params.accumulate_readings:
                 start = time.perf_counter()
-                self._buffer(self._match(scan))
+                matched = self._match(scan)
+                self._counted(self.readings, lambda: self.readings.add(matched))
                 self.timing["preprocess_match_s"] += time.perf_counter() - start
             return None
         start = time.perf_counter()
@@ -327,33 +328,12 @@ class MaterialMcl:
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         return Readings(stamps, bearings, ranges, has, likelihood, evidence)
 
-    def _buffer(self, readings: Readings) -> None:
-        before = (self.readings.dropped_count, self.readings.dropped_age)
-        self.readings.add(readings)
-        self.counters["readings_buffered"] += len(readings)
-        self.counters["readings_dropped_buffer"] += self.readings.dropped_count - before[0]
-        self.counters["readings_dropped_age"] += self.readings.dropped_age - before[1]
-
     def _with_buffered(self, readings: Readings) -> Readings:
         """``readings`` after those waiting in the buffer that odometry still covers."""
-        before = self.readings.dropped_age
-        parts = self.readings.take(float(readings.stamps.max()))
-        self.counters["readings_dropped_age"] += self.readings.dropped_age - before
-        kept = []
-        for part in parts:
-            covered = self._covered(part.stamps)
-            self.counters["readings_dropped_odometry"] += int(np.sum(~covered))
-            if covered.any():
-                kept.append(part if covered.all() else part.select(covered))
-        self.counters["readings_accumulated"] += sum(len(part) for part in kept)
+        newest, span = float(readings.stamps.max()), self.odometry.span
+        kept = self._counted(self.readings, lambda: self.readings.take(newest, span))
         self.counters["updates_with_accumulated"] += bool(kept)
         return Readings.concatenate([*kept, readings])
-
-    def _covered(self, stamps: np.ndarray) -> np.ndarray:
-        span = self.odometry.span
-        if span is None:
-            return np.zeros(stamps.shape, dtype=bool)
-        return (stamps >= span[0]) & (stamps <= span[1])
 
     def _observation(self, readings: Readings, odom_ref: np.ndarray) -> Observation:
         """The readings placed at their stamps relative to ``odom_ref``, cast from the probe."""
@@ -376,16 +356,16 @@ class MaterialMcl:
         ranges (or none: ``range_source`` lidar without a usable lidar scan)."""
         if self.lidar_range_model is None:
             return None
-        obs = self._lidar_counted(lambda: self.lidar.take(stamp, odom_ref, self.odometry))
+        obs = self._counted(self.lidar, lambda: self.lidar.take(stamp, odom_ref, self.odometry))
         if obs is None:
             self.counters["updates_without_lidar"] += 1
         return obs
 
-    def _lidar_counted(self, call: Callable[[], Any]) -> Any:
-        """``call()``, adding what it counted in the lidar queue to the filter's counters."""
-        before = dict(self.lidar.counters)
+    def _counted(self, source: LidarQueue | ReadingsBuffer, call: Callable[[], Any]) -> Any:
+        """``call()``, adding what it counted in ``source.counters`` to the filter's counters."""
+        before = dict(source.counters)
         out = call()
-        for key, value in self.lidar.counters.items():
+        for key, value in source.counters.items():
             self.counters[key] += value - before.get(key, 0)
         return out
 

@@ -13,7 +13,7 @@ Memory: (6 + M) * 8 bytes per reading (M library spectra), about 0.2 MB for 2,00
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +56,10 @@ class ReadingsBuffer:
     ``add`` appends a scan's readings and then drops, oldest first, readings beyond
     ``max_readings`` (``dropped_count``) and readings older than ``max_age_s`` before the newest
     (``dropped_age``); ``len`` never exceeds ``max_readings`` after an ``add``. ``take`` empties
-    the buffer and returns what it held.
+    the buffer and returns what it held. ``counters`` (the filter reports them):
+    ``readings_buffered``, ``readings_dropped_buffer`` (the count bound),
+    ``readings_dropped_age``, ``readings_dropped_odometry`` (no odometry for them at ``take``),
+    ``readings_accumulated`` (handed to an update).
     """
 
     def __init__(self, max_readings: int, max_age_s: float):
@@ -68,8 +71,7 @@ class ReadingsBuffer:
         self.max_age_s = float(max_age_s)
         self._parts: deque[Readings] = deque()
         self._count = 0
-        self.dropped_count = 0
-        self.dropped_age = 0
+        self.counters: Counter[str] = Counter()
 
     def __len__(self) -> int:
         return self._count
@@ -78,10 +80,19 @@ class ReadingsBuffer:
     def oldest_stamp(self) -> float | None:
         return float(self._parts[0].stamps.min()) if self._parts else None
 
+    @property
+    def dropped_count(self) -> int:
+        return self.counters["readings_dropped_buffer"]
+
+    @property
+    def dropped_age(self) -> int:
+        return self.counters["readings_dropped_age"]
+
     def add(self, readings: Readings) -> None:
         """Append ``readings`` (newer than what is held), then apply the bounds."""
         if len(readings) == 0:
             return
+        self.counters["readings_buffered"] += len(readings)
         self._parts.append(readings)
         self._count += len(readings)
         self._drop_older_than(float(readings.stamps.max()) - self.max_age_s)
@@ -95,15 +106,27 @@ class ReadingsBuffer:
                 self._parts[0] = head.select(slice(excess, None))
                 removed = excess
             self._count -= removed
-            self.dropped_count += removed
+            self.counters["readings_dropped_buffer"] += removed
             excess -= removed
 
-    def take(self, newest_stamp: float | None = None) -> list[Readings]:
-        """Empty the buffer; with ``newest_stamp``, first drop readings too old for it."""
+    def take(
+        self, newest_stamp: float | None = None, span: tuple[float, float] | None = None
+    ) -> list[Readings]:
+        """Empty the buffer; with ``newest_stamp``, first drop readings too old for it; with
+        ``span`` (the odometry's (oldest, newest) stamps), keep only readings within it."""
         if newest_stamp is not None:
             self._drop_older_than(newest_stamp - self.max_age_s)
         parts = list(self._parts)
         self.clear()
+        if span is not None:
+            covered = [(p.stamps >= span[0]) & (p.stamps <= span[1]) for p in parts]
+            self.counters["readings_dropped_odometry"] += sum(int(np.sum(~c)) for c in covered)
+            parts = [
+                p if c.all() else p.select(c)
+                for p, c in zip(parts, covered, strict=True)
+                if c.any()
+            ]
+        self.counters["readings_accumulated"] += sum(len(p) for p in parts)
         return parts
 
     def clear(self) -> None:
@@ -122,4 +145,4 @@ class ReadingsBuffer:
             else:
                 self._parts[0] = head.select(~old)
             self._count -= n_old
-            self.dropped_age += n_old
+            self.counters["readings_dropped_age"] += n_old
