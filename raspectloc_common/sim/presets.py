@@ -129,7 +129,7 @@ class MountParams:
     and the nominal one, which is what the filter is given (a robot's URDF is never exact).
 
     Bearings in scans are the probe's motor angles plus the nominal mount's yaw (robot frame);
-    the filter does not yet model the mount's position (it casts from the base frame).
+    ``experiment.filter_params_for`` gives the filter the nominal mount (``probe_mount``).
     """
 
     actual: tuple[float, float, float] = (0.0, 0.0, 0.0)
