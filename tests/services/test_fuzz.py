@@ -229,18 +229,19 @@ class Watch:
                 self.diag = dict(msg.counters)
 
     def error_m(self, last: int = 3) -> float:
-        """Largest position error of the last ``last`` poses against the truth (inf if none)."""
+        """Largest position error of the last ``last`` poses within the truth received so far
+        (inf if fewer). Poses between filter updates carry the newest odometry's stamp, which
+        may be a tick ahead of the newest truth to arrive: those wait for the next check."""
         with self.lock:
-            poses, truth = list(self.poses[-last:]), sorted(self.truth)
-        if len(poses) < last or len(truth) < 2:
+            poses, truth = list(self.poses), sorted(self.truth)
+        if len(truth) < 2:
             return float("inf")
         t = np.array(truth, dtype=np.float64)
-        errs = []
-        for _, stamp, x, y in poses:
-            if not t[0, 0] <= stamp <= t[-1, 0]:
-                return float("inf")
-            errs.append(np.hypot(x - np.interp(stamp, t[:, 0], t[:, 1]),
-                                 y - np.interp(stamp, t[:, 0], t[:, 2])))  # fmt: skip
+        inside = [p for p in poses if t[0, 0] <= p[1] <= t[-1, 0]][-last:]
+        if len(inside) < last:
+            return float("inf")
+        errs = [np.hypot(x - np.interp(stamp, t[:, 0], t[:, 1]),
+                         y - np.interp(stamp, t[:, 0], t[:, 2])) for _, stamp, x, y in inside]  # fmt: skip
         return float(max(errs))
 
     def counter(self, name: str, default=0):

@@ -110,7 +110,9 @@ class Watch:
         return out
 
     def converged(self, tolerance: float = 0.3) -> bool:
-        errors = self.errors(self.poses[-3:])
+        # The last few poses: between updates they come at the odometry rate, and the newest
+        # may be a tick ahead of the newest truth received (errors() skips those).
+        errors = self.errors(self.poses[-6:])[-3:]
         return len(errors) == 3 and max(errors) < tolerance
 
 
