@@ -116,7 +116,9 @@ def _run(built, router, endpoint, root, tmp_path, **extra):
 def test_poses_at_the_odometry_rate_are_the_correction_applied_to_odometry(
     built, router, endpoint, root, tmp_path
 ):
-    poses, odom_ns, odom_poses, scan_ns, counters = _run(built, router, endpoint, root, tmp_path)
+    poses, odom_ns, odom_poses, scan_ns, counters = _run(
+        built, router, endpoint, root, tmp_path, pose_rate_hz=50.0
+    )
     assert [p.header.seq for p in poses] == list(range(1, len(poses) + 1))  # none lost
     updates = [p for p in poses if p.header.stamp_ns in set(scan_ns.tolist())]
     between = [p for p in poses if p.header.stamp_ns in set(odom_ns.tolist())]
