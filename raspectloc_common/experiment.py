@@ -126,7 +126,7 @@ def run_scenario(
         mcl.initialise_gaussian(start, np.asarray(init.sigma))
     odom = scenario.odometry
     schedule = scenario.schedule
-    stamps, poses, stds = [], [], []
+    stamps, poses, stds, covs, ess = [], [], [], [], []
     sim_s = filter_s = 0.0
     fed = 0
     lidar = _LidarFeed(scenario, mcl)
@@ -165,6 +165,8 @@ def run_scenario(
             stamps.append(result.stamp)
             poses.append(result.estimate.pose)
             stds.append(result.estimate.position_std)
+            covs.append(result.estimate.covariance[:2, :2])
+            ess.append(result.ess / result.particles)
     if not stamps:
         raise TrajectoryError(f"{truth.name}: the robot never moved enough for a filter update")
     estimate = Trajectory(np.array(stamps), np.array(poses), f"estimate({truth.name})")
@@ -187,6 +189,10 @@ def run_scenario(
         "metrics": _metrics(truth, estimate),
         "updates": int(mcl.counters["updates"]),
         "final_error_m": float(errors[-1]),
+        "consistency": consistency(
+            estimate.poses[:, :2] - truth.interpolate(estimate.stamps).poses[:, :2],
+            np.array(covs), np.array(ess),
+        ),
         "counters": {**mcl.counters, "lidar_scans_synthesised": lidar.synthesised},
         "timing": {
             "filter_wall_s": filter_s,
@@ -200,6 +206,32 @@ def run_scenario(
         },
     }  # fmt: skip
     return RunResult(estimate, report, errors)
+
+
+def consistency(errors_xy: np.ndarray, covariances: np.ndarray, ess_ratio: np.ndarray) -> dict:
+    """Filter consistency over the updates of a run.
+
+    errors_xy (K, 2) [m]: estimate - truth; covariances (K, 2, 2) [m^2]: the estimate's x-y
+    covariance; ess_ratio (K,): effective sample size / particles before resampling. The 2-D
+    NEES e^T C^-1 e of a consistent filter averages 2 (chi-square with 2 degrees of freedom);
+    far above, the filter is over-confident, far below, under-confident. ``*_converged`` leave
+    out the first tenth of the updates (the convergence from the coarse start).
+    """
+    k = errors_xy.shape[0]
+    if k == 0:
+        return {"updates": 0}
+    nees = np.array([float(e @ np.linalg.solve(c + 1e-12 * np.eye(2), e))
+                     for e, c in zip(errors_xy, covariances, strict=True)])  # fmt: skip
+    tail = nees[k // 10:]
+    return {
+        "updates": k,
+        "nees_2d_mean": float(np.mean(nees)),
+        "nees_2d_median": float(np.median(nees)),
+        "nees_2d_mean_converged": float(np.mean(tail)),
+        "nees_2d_median_converged": float(np.median(tail)),
+        "ess_ratio_median": float(np.median(ess_ratio)),
+        "ess_below_half_fraction": float(np.mean(ess_ratio < 0.5)),
+    }
 
 
 class _LidarFeed:

@@ -81,6 +81,9 @@ def test_run_on_the_hotel_converges_and_reports(hotel, small_preset):
     assert report["updates"] == len(result.estimate) >= 30
     assert result.errors[-1] < 0.15
     assert report["metrics"]["ate"]["translation_m"]["rmse"] < 0.3
+    cons = report["consistency"]
+    assert cons["updates"] == report["updates"] and cons["nees_2d_mean"] > 0
+    assert 0 < cons["ess_ratio_median"] <= 1
     again = run_scenario(Scenario.build(hotel, truth, small_preset, seed=3), params, PreprocessingParams(),
                          InitialPose((0.5, 0.5, 0.5)))  # fmt: skip
     np.testing.assert_array_equal(again.estimate.poses, result.estimate.poses)
@@ -210,3 +213,24 @@ def test_a_run_with_a_lidar_uses_it_as_the_range_input(hotel, tmp_path):
     assert counters["lidar_scans_used"] == result.report["updates"]
     assert counters["lidar_scans_synthesised"] == counters["lidar_scans_used"]
     assert result.report["metrics"]["ate"]["translation_m"]["rmse"] < 0.2
+
+
+def test_consistency_nees_against_scipy_chi2():
+    """A consistent estimator's 2-D NEES is chi-square with 2 degrees of freedom (mean 2)."""
+    from scipy.stats import chi2
+
+    from raspectloc_common.experiment import consistency
+
+    rng = np.random.default_rng(0)
+    k = 4000
+    a = rng.normal(size=(k, 2, 2))
+    cov = a @ np.transpose(a, (0, 2, 1)) + 0.1 * np.eye(2)
+    errors = np.array([rng.multivariate_normal(np.zeros(2), c) for c in cov])
+    c = consistency(errors, cov, np.full(k, 0.3))
+    assert abs(c["nees_2d_mean"] - chi2(2).mean()) < 0.15
+    assert abs(c["nees_2d_median"] - chi2(2).median()) < 0.1
+    assert c["ess_ratio_median"] == 0.3 and c["ess_below_half_fraction"] == 1.0
+    over = consistency(3.0 * errors, cov, np.full(k, 0.8))  # errors 3x the claimed spread
+    assert abs(over["nees_2d_mean"] - 9 * chi2(2).mean()) < 1.5
+    assert over["ess_below_half_fraction"] == 0.0
+    assert consistency(np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0)) == {"updates": 0}
