@@ -134,6 +134,10 @@ def _deployment(tmp_path: Path) -> tuple[Path, str, str]:
     services["localiser"]["config"]["filter"] = {
         "update_min_d": 0.0, "update_min_a": 0.0, "particles": PARTICLES,
     }  # fmt: skip
+    # The global start's first update (annealing 20,000 particles) is one step of about 5 s on
+    # this machine, as long as the default watchdog limit: the flood, not the watchdog, is
+    # under test here (tests/services/test_process_faults.py tests the watchdog).
+    services["localiser"]["config"]["watchdog_stall_s"] = 30.0
     path = tmp_path / "deployment.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path, endpoint, f"rsl/{robot}"
