@@ -88,7 +88,9 @@ def test_sim_deployment_converges_survives_a_localiser_kill_and_cleans_up(tmp_pa
                 time.sleep(0.1)
             assert _saved_stamp(state) >= converged_stamp, "the converged pose was never saved"
             os.kill(pid, signal.SIGKILL)
-            sup.wait_for_line(r"\[supervisor\] .*localiser.*(restart|died|exit)", 10)
+            # Generous: the supervisor notices within a tick, but a loaded 2-core CI machine
+            # once took longer than 10 s to show the line.
+            sup.wait_for_line(r"\[supervisor\] .*localiser.*(restart|died|exit)", 30)
             sup.wait_for_line(r"\[localiser\].*initial pose: (saved|resum)", 30)
             n_before = len(poses)
             deadline = time.monotonic() + 30
