@@ -130,8 +130,8 @@ class GazeboImport:
         if self.skipped_other:
             out.append(f"skipped other geometry: {self.skipped_other}")
         out.append("cells: " + ", ".join(f"{k} {v}" for k, v in self.cells.items()))
-        if self.unknown_models:
-            out.append("unknown (no rule): " + ", ".join(f"{k} x{v}" for k, v in sorted(self.unknown_models.items())))
+        unknown = ", ".join(f"{k} x{v}" for k, v in sorted(self.unknown_models.items()))
+        out.append(f"unknown model names (no rule, material {UNKNOWN!r}): {unknown or 'none'}")
         out.append(f"transform ({self.transform_source}, world -> map): x {x:+.3f} m, y {y:+.3f} m, yaw {np.degrees(yaw):+.3f} deg")
         if self.registration:
             r = self.registration
