@@ -412,8 +412,9 @@ def test_fuzzing_every_key_and_queryable_during_a_run(tmp_path, reliability_figu
     assert all(r["alive"].values()), r["alive"]
     assert fig["payloads_sent"] >= N_PAYLOADS
     # The pose kept coming (the update gate and scans dropped under load space the poses by
-    # up to ~2 s here; a stalled loop would leave a gap of the whole fuzzing, ~20 s).
-    assert fig["poses_during_fuzz"] >= 10 and fig["largest_pose_gap_during_fuzz_s"] < 5.0
+    # up to ~2 s here, 6.4 s once on a slow CI run; a stalled loop would leave a gap of the
+    # whole fuzzing, ~20 s).
+    assert fig["poses_during_fuzz"] >= 10 and fig["largest_pose_gap_during_fuzz_s"] < 10.0
     assert fig["scans_processed_during"] > 0
     assert r["error_after"] < 0.5, f"lost the pose: {r['error_after']:.2f} m"
     # Exact counts: every payload was delivered (reliable, BLOCK) and had to be rejected;

@@ -216,16 +216,12 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     while time.monotonic() < deadline and not watch.converged():
         time.sleep(0.1)
     assert watch.converged(), f"no convergence: {len(watch.poses)} poses"
-    # A pose saved after convergence was seen (the localiser saves converged poses only, at its
-    # updates; poses between updates are newer than the update they come from, so the saved
-    # stamp is compared with the file's write time, not with the newest pose's stamp).
-    seen_at = time.time()
+    converged_stamp = watch.poses[-1][1]
     state = run_dir / "localiser-state.json"
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and _saved_after(state) < seen_at:
+    while time.monotonic() < deadline and _saved_stamp(state) < converged_stamp:
         time.sleep(0.1)
-    assert _saved_after(state) >= seen_at, "the converged pose was never saved"
-    assert _saved_stamp(state) > 0
+    assert _saved_stamp(state) >= converged_stamp, "the converged pose was never saved"
     t_kill = time.monotonic()
     pids["localiser"], restart["localiser"] = _kill(sup, watch, "localiser", pids["localiser"])
     _, m = sup.line_after(t_kill, r"\[localiser\].*(initial pose: .*)", 30)
@@ -244,14 +240,6 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     # filter's error at once (converged_std_m is 0.3 m).
     assert errors[0] < 0.5 and max(errors[:5]) < 0.5, errors[:5]
     assert watch.converged(), "the restarted localiser lost the pose"
-
-
-def _saved_after(path: Path) -> float:
-    """Wall time [s since the epoch] the saved state was last written (-1: none)."""
-    try:
-        return path.stat().st_mtime
-    except OSError:
-        return -1.0
 
 
 def _saved_stamp(path: Path) -> int:
