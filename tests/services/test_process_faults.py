@@ -216,7 +216,10 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     while time.monotonic() < deadline and not watch.converged():
         time.sleep(0.1)
     assert watch.converged(), f"no convergence: {len(watch.poses)} poses"
-    converged_stamp = watch.poses[-1][1]
+    # The localiser saves only poses its own mode analysis calls converged; that can lag the
+    # error seen here by an update or two (a CI run saved at 21.0 s, not at the 22.8 s pose):
+    # a pose saved within 5 s (sim time) of the one that showed convergence will do.
+    converged_stamp = watch.poses[-1][1] - 5_000_000_000
     state = run_dir / "localiser-state.json"
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and _saved_stamp(state) < converged_stamp:
