@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from raspectloc_common.pixel_axis import PixelCalibration
 from raspectloc_common.raw_spectra import RawSpectrum
+from raspectloc_common.sim._checks import check_range
 from raspectloc_common.sim._noise import add_cosmic_rays
 
 __all__ = ["InstrumentParams", "InstrumentSimulator", "MaterialOptics", "ResponseParams"]
@@ -51,12 +52,6 @@ __all__ = ["InstrumentParams", "InstrumentSimulator", "MaterialOptics", "Respons
 # mean; with none: means above ~400 e-), as an exact Poisson plus normal read noise elsewhere.
 _MAX_SKEW_FOR_NORMAL = 0.04
 _FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
-
-
-def _check_pair(name: str, pair: tuple[float, float], lo: float = 0.0) -> None:
-    a, b = pair
-    if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= b):
-        raise ValueError(f"{name} must be finite with {lo} <= min <= max, got {pair!r}")
 
 
 def _check(name: str, value: float, lo: float = 0.0, strict: bool = False) -> None:
@@ -121,10 +116,10 @@ class MaterialOptics:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"materials.name must be a non-empty string, got {self.name!r}")
         _check(f"materials[{self.name}].cross_section", self.cross_section)
-        _check_pair(f"materials[{self.name}].fluorescence", self.fluorescence)
-        _check_pair(f"materials[{self.name}].fluorescence_centre_cm", self.fluorescence_centre_cm,
+        check_range(f"materials[{self.name}].fluorescence", self.fluorescence)
+        check_range(f"materials[{self.name}].fluorescence_centre_cm", self.fluorescence_centre_cm,
                     lo=-1e6)  # fmt: skip
-        _check_pair(f"materials[{self.name}].fluorescence_width_cm", self.fluorescence_width_cm)
+        check_range(f"materials[{self.name}].fluorescence_width_cm", self.fluorescence_width_cm)
         if self.fluorescence_width_cm[0] <= 0:
             raise ValueError(
                 f"materials[{self.name}].fluorescence_width_cm must be > 0, "
@@ -194,7 +189,7 @@ class InstrumentParams:
             _check(name, getattr(self, name), strict=True)
         for name in ("dark_current_e_per_s", "read_noise_e", "cosmic_ray_rate"):
             _check(name, getattr(self, name))
-        _check_pair("cosmic_ray_amplitude_e", self.cosmic_ray_amplitude_e)
+        check_range("cosmic_ray_amplitude_e", self.cosmic_ray_amplitude_e)
         if isinstance(self.cosmic_ray_max_width, bool) or self.cosmic_ray_max_width < 1:
             raise ValueError(f"cosmic_ray_max_width must be >= 1, got {self.cosmic_ray_max_width!r}")
         names = [m.name for m in self.materials]

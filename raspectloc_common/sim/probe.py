@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.pixel_axis import to_library_axis
 from raspectloc_common.raw_spectra import RawSpectrum
+from raspectloc_common.sim._checks import check_range
 from raspectloc_common.sim._noise import add_cosmic_rays
 from raspectloc_common.sim.instrument import InstrumentParams, InstrumentSimulator
 from raspectloc_common.spectra import Preprocessor, SpectralAxis
@@ -57,12 +58,6 @@ __all__ = [
     "ProbeSimulator",
     "preprocess_readings",
 ]
-
-
-def _check_range(name: str, pair: tuple[float, float], lo: float = 0.0) -> None:
-    a, b = pair
-    if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= b):
-        raise ValueError(f"{name} must be finite with {lo} <= min <= max, got {pair!r}")
 
 
 @dataclass(frozen=True)
@@ -77,9 +72,9 @@ class FluorescenceParams:
     """Gaussian width of the background, as a fraction of the axis span."""
 
     def __post_init__(self) -> None:
-        _check_range("fluorescence.amplitude_e_at_1m", self.amplitude_e_at_1m)
-        _check_range("fluorescence.centre", self.centre, lo=-10.0)
-        _check_range("fluorescence.width", self.width)
+        check_range("fluorescence.amplitude_e_at_1m", self.amplitude_e_at_1m)
+        check_range("fluorescence.centre", self.centre, lo=-10.0)
+        check_range("fluorescence.width", self.width)
         if self.width[0] <= 0:
             raise ValueError(f"fluorescence.width must be > 0, got {self.width!r}")
 
@@ -142,7 +137,7 @@ class ProbePhysicsParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-        _check_range("cosmic_ray_amplitude_e", self.cosmic_ray_amplitude_e)
+        check_range("cosmic_ray_amplitude_e", self.cosmic_ray_amplitude_e)
         if self.cosmic_ray_max_width < 1:
             raise ValueError(f"cosmic_ray_max_width must be >= 1, got {self.cosmic_ray_max_width}")
         if self.min_range_m >= self.max_range_m:
