@@ -47,6 +47,7 @@ from raspectloc_common.mcl.resampling import (
 )
 from raspectloc_common.mcl.sensors import (
     MaterialBeamModel,
+    MaterialLabelModel,
     MaterialLikelihoodFieldModel,
     RangeBeamModel,
     RangeLikelihoodFieldModel,
@@ -266,7 +267,7 @@ class MaterialMcl:
             self.counters["scans_gated"] += 1
             if self.params.accumulate_readings:
                 start = time.perf_counter()
-                matched = self._match(scan)
+                matched = self.match_readings(scan)
                 self._counted(self.readings, lambda: self.readings.add(matched))
                 self.timing["preprocess_match_s"] += time.perf_counter() - start
             return None
@@ -276,7 +277,7 @@ class MaterialMcl:
             self.poses = self.motion.sample(self.poses, self._last_odom, odom_ref, self.rng)
         self._last_odom = odom_ref
         t_motion = time.perf_counter()
-        readings = self._match(scan)
+        readings = self.match_readings(scan)
         if self.params.accumulate_readings:
             readings = self._with_buffered(readings)
         obs = self._observation(readings, odom_ref)
@@ -299,9 +300,9 @@ class MaterialMcl:
     # -- update steps ---------------------------------------------------------------------
     def _observe(self, scan: Scan, odom_ref: np.ndarray) -> Observation:
         """``scan`` alone (no buffered readings) as the sensor models see it at ``odom_ref``."""
-        return self._observation(self._match(scan), odom_ref)
+        return self._observation(self.match_readings(scan), odom_ref)
 
-    def _match(self, scan: Scan) -> Readings:
+    def match_readings(self, scan: Scan) -> Readings:
         """The scan's readings matched against the library (once per reading, pose-free)."""
         stamps = np.asarray(scan.stamps, dtype=np.float64)
         evidence = np.full(stamps.size, bool(scan.laser_on))
@@ -397,7 +398,7 @@ class MaterialMcl:
         if range_model is None and self.material_model is None:
             return np.zeros(poses.shape[0])
         if range_model is None and isinstance(self.material_model, MaterialBeamModel):
-            # Materials only with the beam model: a categorical model, the fast path.
+            # Materials only with the beam or label model: a categorical model, the fast path.
             model = self.material_model
             log_lik = combine_categorical(
                 model.table(obs),
@@ -534,4 +535,6 @@ class MaterialMcl:
             return MaterialLikelihoodFieldModel(
                 self.map, p.material_likelihood_field, p.max_range, p.foreign_likelihood
             )
+        if p.material_model == "label":
+            return MaterialLabelModel(self.map, p.material_label, p.max_range)
         return MaterialBeamModel(self.map, p.material_beam, p.max_range, p.foreign_likelihood)

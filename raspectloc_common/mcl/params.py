@@ -11,6 +11,7 @@ from raspectloc_common.mcl.motion import OdometryMotionModelParams
 from raspectloc_common.mcl.resampling import KldParams
 from raspectloc_common.mcl.sensors import (
     MaterialBeamModelParams,
+    MaterialLabelModelParams,
     MaterialLikelihoodFieldModelParams,
     RangeBeamModelParams,
     RangeLikelihoodFieldModelParams,
@@ -69,8 +70,10 @@ class FilterParams:
     best match is above it for 98.5 % of spectra, the second best below it for most."""
     range_model: Literal["likelihood_field", "beam"] = "likelihood_field"
     """Range sensor model (nav2: laser_model_type)."""
-    material_model: Literal["beam", "likelihood_field"] = "beam"
-    """Material sensor model: ray-cast beam, or the likelihood field (needs ranges)."""
+    material_model: Literal["beam", "likelihood_field", "label"] = "beam"
+    """Material sensor model: ray-cast beam, the likelihood field (needs ranges), or labels (the
+    beam model's ray cast with each reading reduced to its most likely material, judged through
+    a confusion matrix: the SeDAR-style baseline)."""
     function: str = "modl2"
     """Spectral similarity function: sam, kl, wasserstein, modl2 or slk."""
     similarity: SimilarityParams = field(default_factory=SimilarityParams)
@@ -93,6 +96,8 @@ class FilterParams:
         default_factory=MaterialLikelihoodFieldModelParams
     )
     """Settings of the material likelihood field model."""
+    material_label: MaterialLabelModelParams = field(default_factory=MaterialLabelModelParams)
+    """Settings of the label model (its confusion matrix)."""
     odometry_buffer_s: float = 30.0
     """How much odometry history is kept to place readings by their stamps [s]."""
     recovery_sigma: tuple[float, float, float] = (1.0, 1.0, 3.14)

@@ -22,6 +22,9 @@ Models and their normalisation:
 - ``MaterialBeamModel``: ray cast to the first obstacle; the outcome (no spectrum, or a spectrum
   with its library likelihoods) under that obstacle's material, mixed with an unexpected object
   (paper Eq. 12 with a normalised outcome distribution; see ``MaterialBeamModel.table``).
+- ``MaterialLabelModel``: the beam model's ray cast, but the reading reduced to a discrete
+  label (its most likely library material, or no spectrum) judged through a confusion matrix
+  P(label | material): the SeDAR-style baseline, and what the paper's own code fed its filter.
 - ``MaterialLikelihoodFieldModel``: with a measured range, the materials near the end point
   from per-material distance fields, each weighting its library likelihood; no ray casting
   (paper Eq. 13, never implemented by the original authors).
@@ -350,6 +353,96 @@ class MaterialBeamModel:
             if total is not None:
                 return total
         return sum_rows(per_beam, cls.categories(geometry))
+
+
+def reading_labels(obs: Observation) -> np.ndarray:
+    """(R,) the discrete label a label-reporting probe gives each reading: 0 no spectrum, k + 1
+    the most likely library material k (argmax of the likelihoods), -1 no material evidence
+    (laser off, flagged invalid, none of the library)."""
+    labels = np.where(obs.has_spectrum, 1 + np.argmax(obs.material_likelihood, axis=1), 0)
+    if obs.material_likelihood.shape[1] == 0:
+        labels = np.zeros(obs.count, dtype=np.int64)
+    return np.where(obs.evidence, labels, -1)
+
+
+@dataclass(frozen=True)
+class MaterialLabelModelParams:
+    """Discrete label model (SeDAR's, and what the paper's own implementation fed its filter):
+    the reading's most likely library material (or "no spectrum") under the first obstacle on
+    the ray, through a confusion matrix, mixed with an unexpected object. z's normalised."""
+
+    z_hit: float = 0.9
+    """Weight of the label the confusion matrix predicts for the first obstacle on the ray."""
+    z_rand: float = 0.1
+    """Weight of a label drawn uniformly, whatever the map says (unmapped clutter, wrong labels)."""
+    confusion: tuple[tuple[float, ...], ...] | None = None
+    """(M + 1) x (M + 1) P(label | expected): row 0 nothing within range, row k + 1 library
+    material k; column 0 no spectrum, column l + 1 label l. Rows are normalised. Measured from
+    simulated readings (``raspectloc_common.labels.measure_confusion``); None builds one from
+    ``accuracy``, ``p_unexpected`` and ``p_missed``."""
+    accuracy: float = 0.8
+    """Without ``confusion``: P(the right label | a spectrum of a library material)."""
+    p_unexpected: float = 0.05
+    """Without ``confusion``: P(a spectrum | nothing within range)."""
+    p_missed: float = 0.05
+    """Without ``confusion``: P(no spectrum | a material within range)."""
+
+    def __post_init__(self) -> None:
+        _check_mixture(self.z_hit, self.z_rand)
+        for name in ("accuracy", "p_unexpected", "p_missed"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}: must lie in [0, 1], got {getattr(self, name)}")
+        if self.confusion is not None:
+            rows = np.asarray(self.confusion, dtype=np.float64)
+            if rows.ndim != 2 or rows.shape[0] != rows.shape[1] or rows.shape[0] < 2:
+                raise ValueError(
+                    f"confusion: expected a square matrix of (materials + 1) rows, got shape {rows.shape}"
+                )
+            if not np.all(np.isfinite(rows)) or np.any(rows < 0):
+                raise ValueError("confusion: entries must be finite and >= 0")
+            empty = np.flatnonzero(rows.sum(axis=1) <= 0)
+            if empty.size:
+                raise ValueError(f"confusion: row {int(empty[0])} sums to 0")
+
+    def matrix(self, materials: int) -> np.ndarray:
+        """The (M + 1, M + 1) row-normalised confusion matrix for a library of ``materials``."""
+        m = materials
+        if self.confusion is not None:
+            c = np.asarray(self.confusion, dtype=np.float64)
+            if c.shape != (m + 1, m + 1):
+                raise ValueError(
+                    f"confusion: the library has {m} materials, so {m + 1} x {m + 1} entries "
+                    f"(row and column 0: nothing / no spectrum); got {c.shape[0]} x {c.shape[1]}"
+                )
+            return c / c.sum(axis=1, keepdims=True)
+        c = np.empty((m + 1, m + 1))
+        c[0, 0] = 1.0 - self.p_unexpected
+        c[0, 1:] = self.p_unexpected / max(m, 1)
+        seen = 1.0 - self.p_missed
+        c[1:, 0] = self.p_missed
+        wrong = seen * (1.0 - self.accuracy) / (m - 1) if m > 1 else 0.0
+        c[1:, 1:] = wrong
+        c[np.arange(1, m + 1), np.arange(1, m + 1)] = seen * (self.accuracy if m > 1 else 1.0)
+        return c
+
+
+class MaterialLabelModel(MaterialBeamModel):
+    """P(label_r | first obstacle c) = z_hit C[c, label_r] + z_rand / (M + 1); the label is the
+    reading's argmax library material or "no spectrum" (``reading_labels``). A categorical
+    model on the beam model's ray casts; only the table differs."""
+
+    def __init__(self, grid_map: MaterialMap, params: MaterialLabelModelParams, max_range: float):
+        self.max_range = float(max_range)
+        self.params = params
+        self.confusion = params.matrix(grid_map.spectra.shape[0])
+
+    def table(self, obs: Observation) -> np.ndarray:
+        h, u = _normalised(self.params.z_hit, self.params.z_rand)
+        k = self.confusion.shape[0]
+        labels = reading_labels(obs)
+        table = h * self.confusion[:, np.maximum(labels, 0)].T + u / k
+        table[labels < 0] = 1.0
+        return table
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ranges", action="store_true", help="simulate ranges even when --eps-range is 0"
     )
     parser.add_argument("--range-model", choices=("likelihood_field", "beam"), default=None)
-    parser.add_argument("--material-model", choices=("beam", "likelihood_field"), default=None)
+    parser.add_argument(
+        "--material-model", choices=("beam", "likelihood_field", "label"), default=None,
+        help="beam (ray cast, default), likelihood_field (needs ranges), or label (each reading "
+        "reduced to its most likely material, judged through a confusion matrix built from "
+        "material_label.accuracy: the SeDAR-style baseline)",
+    )  # fmt: skip
     parser.add_argument("--combination", choices=("tempered_product", "sum_of_cubes"), default=None)
     init = parser.add_mutually_exclusive_group()
     init.add_argument(

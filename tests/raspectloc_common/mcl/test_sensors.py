@@ -8,6 +8,8 @@ from raspectloc_common.mcl.panorama import PanoramaCache
 from raspectloc_common.mcl.sensors import (
     MaterialBeamModel,
     MaterialBeamModelParams,
+    MaterialLabelModel,
+    MaterialLabelModelParams,
     MaterialLikelihoodFieldModel,
     MaterialLikelihoodFieldModelParams,
     RangeBeamModel,
@@ -15,6 +17,7 @@ from raspectloc_common.mcl.sensors import (
     RangeLikelihoodFieldModel,
     RangeLikelihoodFieldModelParams,
     ScanGeometry,
+    reading_labels,
 )
 from raspectloc_common.mcl.weighting import combine, combine_categorical
 
@@ -45,6 +48,7 @@ def _poses():
 MODELS = [
     (MaterialBeamModel, MaterialBeamModelParams()),
     (MaterialLikelihoodFieldModel, MaterialLikelihoodFieldModelParams()),
+    (MaterialLabelModel, MaterialLabelModelParams()),
     (RangeBeamModel, RangeBeamModelParams()),
     (RangeLikelihoodFieldModel, RangeLikelihoodFieldModelParams()),
 ]
@@ -240,3 +244,57 @@ def test_material_likelihood_field_is_not_normalised_across_materials(room):
         ScanGeometry(np.stack([east, west]), obs, PanoramaCache(room, 360, 12.0))
     )
     assert p[0, 0] == pytest.approx(p[1, 0])
+
+
+class TestMaterialLabelModel:
+    def test_labels_are_argmax_none_or_no_evidence(self):
+        obs = _observation(has=[True, True, False, True])
+        obs = Observation(obs.offsets, obs.bearings, obs.ranges, obs.has_spectrum,
+                          obs.material_likelihood, np.array([True, True, True, False]))  # fmt: skip
+        np.testing.assert_array_equal(reading_labels(obs), [2, 3, 0, -1])
+
+    def test_default_confusion_rows_are_distributions(self):
+        c = MaterialLabelModelParams(accuracy=0.7, p_unexpected=0.1, p_missed=0.2).matrix(4)
+        assert c.shape == (5, 5)
+        np.testing.assert_allclose(c.sum(axis=1), 1.0)
+        assert c[0, 0] == pytest.approx(0.9) and c[1, 0] == pytest.approx(0.2)
+        assert c[2, 2] == pytest.approx(0.8 * 0.7)
+        assert c[2, 3] == pytest.approx(0.8 * 0.3 / 3)
+
+    def test_table_is_normalised_over_labels_per_expected_category(self, room):
+        # For each expected category, P(label) over every possible label sums to 1: the
+        # model is a distribution over what the probe can report.
+        counts = np.arange(25, dtype=float).reshape(5, 5) + 1.0
+        model = MaterialLabelModel(
+            room, MaterialLabelModelParams(confusion=tuple(map(tuple, counts))), 12.0
+        )
+        total = np.zeros(5)
+        for label in range(5):
+            likelihood = np.full((1, 4), 0.05)
+            has = label > 0
+            if has:
+                likelihood[0, label - 1] = 0.9
+            obs = Observation(np.zeros((1, 3)), np.zeros(1), np.full(1, np.nan),
+                              np.array([has]), likelihood)  # fmt: skip
+            total += model.table(obs)[0]
+        np.testing.assert_allclose(total, 1.0)
+
+    def test_measured_confusion_is_used_row_normalised(self, room):
+        counts = np.eye(5) * 90 + 2.0
+        model = MaterialLabelModel(
+            room, MaterialLabelModelParams(z_hit=1.0, z_rand=0.0, confusion=tuple(map(tuple, counts))),
+            12.0,
+        )  # fmt: skip
+        table = model.table(_observation())  # labels 2, 3, 4, 1
+        assert table[0, 2] == pytest.approx(92 / 100)
+        assert table[0, 1] == pytest.approx(2 / 100)
+
+    def test_bad_confusion_is_refused_naming_the_field(self, room):
+        with pytest.raises(ValueError, match="confusion: expected a square"):
+            MaterialLabelModelParams(confusion=((1.0, 0.0),))
+        with pytest.raises(ValueError, match="confusion: row 1 sums to 0"):
+            MaterialLabelModelParams(confusion=((1.0, 0.0), (0.0, 0.0)))
+        with pytest.raises(ValueError, match="library has 4 materials, so 5 x 5"):
+            MaterialLabelModel(
+                room, MaterialLabelModelParams(confusion=((1.0, 0.0), (0.0, 1.0))), 12.0
+            )
