@@ -222,14 +222,28 @@ _BODIES: dict[type, dict[str, Kind]] = {
     m.ProbeConfigRequest: {
         "integration_time_s": optional(FLOAT),
         "laser_power_mw": optional(FLOAT),
+        "arm_laser": BOOL,
+        "arm_token": STR,
     },
-    m.ProbeConfigReply: {"probe_id": STR, "integration_time_s": FLOAT, "laser_power_mw": FLOAT},
+    m.ProbeConfigReply: {
+        "probe_id": STR,
+        "integration_time_s": FLOAT,
+        "laser_power_mw": FLOAT,
+        "laser_on": optional(BOOL),
+    },
     m.Ack: {"message": STR},
     m.ReplayControlRequest: {"command": STR, "count": INT},
     m.ReplayControlReply: {"state": STR, "published": INT, "total": INT, "position_ns": INT},
     m.ErrorReply: {"code": STR, "message": STR},
 }
 _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
+# Body fields added after a type's first release, with the value a payload written before them
+# decodes to (the additive rule: a new field is optional with a default, so everything ever
+# written still decodes; the schema version stays). Every other field must be present.
+_ADDED: dict[type, dict[str, Any]] = {
+    m.ProbeConfigRequest: {"arm_laser": False, "arm_token": ""},
+    m.ProbeConfigReply: {"laser_on": None},
+}
 
 
 def body_fields(cls: type[m.Message]) -> tuple[str, ...]:
@@ -351,11 +365,14 @@ def _decode(
     spec = _BODIES[cls]
     if not isinstance(body, dict):
         raise _fail(f"{cls.TYPE_NAME}.body", "a map", body)
-    if set(body) != set(spec):
-        missing, extra = sorted(set(spec) - set(body)), sorted(map(str, set(body) - set(spec)))
+    added = _ADDED.get(cls, {})
+    if set(body) != set(spec) and not (set(spec) - set(added) <= set(body) <= set(spec)):
+        missing = sorted(set(spec) - set(body) - set(added))
+        extra = sorted(map(str, set(body) - set(spec)))
         raise CodecError(f"{cls.TYPE_NAME}.body: missing fields {missing}, unknown fields {extra}")
     kwargs = {
-        name: dec(body[name], f"{cls.TYPE_NAME}.{name}") for name, (_enc, dec) in spec.items()
+        name: dec(body[name], f"{cls.TYPE_NAME}.{name}") if name in body else added[name]
+        for name, (_enc, dec) in spec.items()
     }
     try:
         return cls(header=header, **kwargs)

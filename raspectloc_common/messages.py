@@ -47,6 +47,7 @@ MiB = 1024 * KiB
 ERR_BAD_REQUEST = "bad_request"
 ERR_UNAVAILABLE = "unavailable"
 ERR_INTERNAL = "internal"
+ERR_REFUSED = "refused"  # added in 0.2: not authorised, or the instrument's interlock is open
 
 _REGISTRY: dict[str, type[Message]] = {}
 MESSAGE_TYPES: Mapping[str, type[Message]] = MappingProxyType(_REGISTRY)
@@ -548,27 +549,40 @@ class StatusReply(Message):
 @_message(version=1, max_bytes=64 * KiB)
 class ProbeConfigRequest(Message):
     """Change the probe's acquisition settings; None leaves a setting unchanged (both None =
-    just report the current settings). integration_time_s > 0 [s]; laser_power_mw >= 0 [mW]."""
+    just report the current settings). integration_time_s > 0 [s]; laser_power_mw >= 0 [mW].
+
+    arm_laser (added in 0.2, default False): also switch the laser on, which the probe does only
+    when ``arm_token`` matches its configured token and its driver's interlock is closed (the
+    laser stays off after a reconnect or a watchdog trip until such a request).
+    """
 
     header: Header = field(default_factory=Header)
     integration_time_s: float | None = None
     laser_power_mw: float | None = None
+    arm_laser: bool = False
+    arm_token: str = ""
 
     def __post_init__(self) -> None:
         self._check_header()
         t = _opt_float("integration_time_s", self.integration_time_s, 0.0, True)
         _set(self, "integration_time_s", t)
         _set(self, "laser_power_mw", _opt_float("laser_power_mw", self.laser_power_mw, 0.0, False))
+        _set(self, "arm_laser", _bool("arm_laser", self.arm_laser))
+        _set(self, "arm_token", _str("arm_token", self.arm_token, max_len=256))
+        if self.arm_laser and self.laser_power_mw == 0:
+            raise ValueError("arm_laser: cannot arm the laser and set laser_power_mw 0 at once")
 
 
 @_message(version=1, max_bytes=64 * KiB)
 class ProbeConfigReply(Message):
-    """The probe's settings after a ProbeConfigRequest was applied."""
+    """The probe's settings after a ProbeConfigRequest was applied; laser_on (added in 0.2):
+    whether the laser is emitting, None when the driver cannot tell."""
 
     header: Header = field(default_factory=Header)
     probe_id: str
     integration_time_s: float
     laser_power_mw: float
+    laser_on: bool | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -579,6 +593,8 @@ class ProbeConfigReply(Message):
             _float("integration_time_s", self.integration_time_s, 0.0, True),
         )
         _set(self, "laser_power_mw", _float("laser_power_mw", self.laser_power_mw, 0.0))
+        if self.laser_on is not None:
+            _set(self, "laser_on", _bool("laser_on", self.laser_on))
 
 
 @_message(version=1, max_bytes=64 * KiB)

@@ -60,9 +60,10 @@ class FilterParams:
     """How per-reading likelihoods make a particle weight (see ``weighting``)."""
     reading_temperature: float = 0.1
     """Per-reading exponent tau of the tempered product (1 = readings independent). Applied
-    per reading, so it does not depend on how a driver groups readings into scans. 0.1 gives
-    the paper preset's 361-reading scan the 36 readings' worth it had before (36 / 361, the best
-    of those tried, benchmarks/reports/2026-12-14-engine.md); to be re-chosen by NEES."""
+    per reading, so it does not depend on how a driver groups readings into scans. Chosen by
+    consistency (benchmarks/reports/2026-12-17-tempering.md): 0.1 keeps the paper preset's mean
+    2-D NEES at 1.30 (0.05: 0.35, under-confident; 0.2: far over-confident); the field preset
+    sets 0.05 (NEES 3.42; 0.1 gives 7.32)."""
     foreign_likelihood: float = 0.2
     """Likelihood of a spectrum under the "foreign spectrum" outcome (an object not in the
     library), on the similarity's 0..1 scale: a reading whose best library likelihood is below

@@ -261,8 +261,11 @@ def preset_names() -> list[str]:
     )
 
 
-def load_preset(name_or_path: str | Path) -> SimPreset:
-    """A built-in preset by name, or a preset file by path.
+def load_preset(
+    name_or_path: str | Path, overrides: Mapping[str, Any] | None = None
+) -> SimPreset:
+    """A built-in preset by name, or a preset file by path, with ``overrides`` merged over it
+    as a preset file that names it as its ``base`` would be (nested sections merge key by key).
 
     Raises ConfigError for an unknown name (listing the known ones), an unreadable or invalid
     file, an unknown key (naming the file and the field) or a value out of range.
@@ -270,7 +273,11 @@ def load_preset(name_or_path: str | Path) -> SimPreset:
     path = _resolve(name_or_path, Path.cwd())
     data = _load_merged(path, depth=0)
     data.setdefault("name", path.stem)
-    return from_mapping(SimPreset, data, where=f"{path}: preset")
+    where = f"{path}: preset"
+    if overrides:
+        data = _merge(data, overrides)
+        where = f"{path} with overrides {sorted(overrides)}: preset"
+    return from_mapping(SimPreset, data, where=where)
 
 
 def _resolve(name_or_path: str | Path, here: Path) -> Path:

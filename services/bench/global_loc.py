@@ -333,7 +333,12 @@ def run_global(job: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     grid_map, preset, params = setup(job)
     truth = global_truth(job)
-    scenario = Scenario.build(grid_map, truth, preset, job["seed"], MODES[job["mode"]][2])
+    world = None
+    if job.get("world_dir"):
+        from raspectloc_common.material_map import MaterialMap
+
+        world = MaterialMap.load(job["world_dir"])
+    scenario = Scenario.build(grid_map, truth, preset, job["seed"], MODES[job["mode"]][2], world)
     result = run_scenario(scenario, params, PreprocessingParams(), InitialPose(None))
     est = result.estimate
     times = est.stamps - truth.stamps[0]
@@ -343,6 +348,7 @@ def run_global(job: dict[str, Any]) -> dict[str, Any]:
     return {
         "kind": "global", "map": job["map"], "mode": job["mode"], "seed": job["seed"],
         "particles": job["particles"], "preset": job["preset"], "route": truth.name,
+        "world": scenario.report()["world"],
         "route_s": truth.duration, "route_m": truth.path_length(), "updates": len(est),
         "converged": k is not None, "converged_update": k,
         "converged_time_s": None if k is None else float(times[k]),

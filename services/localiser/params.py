@@ -100,6 +100,10 @@ class LocaliserParams:
     sample of a 50 Hz odometry. 0 (the default for now): poses only at filter updates. Opt-in
     while a restart across an odometry restart can leave the between-update poses offset
     (seen in tests/services/test_process_faults.py; issue 12 is open)."""
+    no_spectra_warn_s: float = 10.0
+    """When scans keep coming but none has carried a usable spectrum (laser off, or no reading
+    with a spectrum) for this long [s, scan stamp time], the localiser warns once and reports
+    ``no_usable_spectra`` 1 with ``no_usable_spectra_s`` in its diagnostics until one does."""
     latency_window: int = 1000
     """Latency percentiles are over the last this many updates."""
     max_future_s: float = 1.0
@@ -133,7 +137,7 @@ class LocaliserParams:
         positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
                     "converged_std_m", "converged_yaw_std_rad", "max_future_s", "max_time_rate",
                     "max_odometry_speed_m_s", "max_odometry_yaw_rate_rad_s", "input_gap_s",
-                    "watchdog_stall_s")  # fmt: skip
+                    "watchdog_stall_s", "no_spectra_warn_s")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -80,7 +80,7 @@ from raspectloc_common.bus import Bus, LoopWatchdog, open_session
 from raspectloc_common.geometry import compose, inverse, relative
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.estimate import carry_estimate
-from raspectloc_common.mcl.filter import MaterialMcl, UpdateResult
+from raspectloc_common.mcl.filter import MaterialMcl, Scan, UpdateResult
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
     ERR_UNAVAILABLE,
@@ -165,7 +165,7 @@ class LocaliserService:
             ("scans_processed", "scans_dropped_odometry", *_SCAN_REJECTIONS, "pose_seq",
              "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite",
              "poses_between_updates", *_LIDAR_REJECTIONS, "lidar_accepted",
-             "lidar_mount_mismatch"), 0)  # fmt: skip
+             "lidar_mount_mismatch", "no_usable_spectra", "no_usable_spectra_alarms"), 0)  # fmt: skip
         self.scan_gaps = ArrivalGaps(p.input_gap_s)
         self.odometry_gaps = ArrivalGaps(p.input_gap_s)
         self._queryables: dict[str, Any] = {}
@@ -180,6 +180,7 @@ class LocaliserService:
         self._anchor: tuple[np.ndarray, np.ndarray, int] | None = None
         self._next_pose_ns: int | None = None
         self._last_stamp_ns = -1
+        self._spectra_since: float | None = None  # stamp of the last scan with a usable spectrum
         self._initialised = False
         self._pending_saved: tuple[SavedPose, np.ndarray] | None = None
         self._next_diag = self._next_particles = self._next_save = 0.0
@@ -408,6 +409,7 @@ class LocaliserService:
             self._publish_diagnostics(bus)
             return
         self._last_stamp_ns = stamp_ns
+        self._track_spectra(scan, t_end)
         self._tick()
         result = self.engine.process_scan(scan)
         self._tick()
@@ -415,6 +417,28 @@ class LocaliserService:
         if result is not None:
             self._publish_update(bus, result, stamp_ns, received)
         self._publish_diagnostics(bus)
+
+    def _track_spectra(self, scan: Scan, t_end: float) -> None:
+        """Follow how long the scans have carried no usable spectrum (scan stamp time)."""
+        usable = bool(scan.laser_on) and bool(np.any(scan.has_spectrum))
+        if usable or self._spectra_since is None:
+            if usable and self.counts["no_usable_spectra"]:
+                log.warning("usable spectra again after %.1f s without", t_end - self._spectra_since)
+            self._spectra_since = t_end
+            self.counts["no_usable_spectra"] = 0
+            return
+        gap = t_end - self._spectra_since
+        if gap >= self.params.no_spectra_warn_s and not self.counts["no_usable_spectra"]:
+            self.counts["no_usable_spectra"] = 1
+            self.counts["no_usable_spectra_alarms"] += 1
+            log.warning("no usable spectra for %.1f s (laser %s): the pose rests on odometry%s",
+                        gap, "on" if scan.laser_on else "OFF",
+                        " and ranges" if self.engine.params.uses_range else "")  # fmt: skip
+
+    def _spectra_gap_s(self) -> float:
+        if self._spectra_since is None or not self.counts["no_usable_spectra"]:
+            return 0.0
+        return max(0.0, ns_to_s(self._last_stamp_ns) - self._spectra_since)
 
     def _drain_lidar(self) -> None:
         """Hand the queued lidar scans that pass the input policy to the engine."""
@@ -609,6 +633,9 @@ class LocaliserService:
             **{k: int(engine[k]) for k in _ENGINE_COUNTERS},
             "poses_non_finite": c["poses_non_finite"],
             "poses_between_updates": c["poses_between_updates"],
+            "no_usable_spectra": c["no_usable_spectra"],
+            "no_usable_spectra_s": self._spectra_gap_s(),
+            "no_usable_spectra_alarms": c["no_usable_spectra_alarms"],
             **self._gap_counters(),
             "particles": int(self.engine.poses.shape[0]),
             "memory_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import hmac
 import logging
 import math
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Literal
 
 from raspectloc_common import keys
@@ -14,6 +16,7 @@ from raspectloc_common.bus import Bus, BusConfig, LoopWatchdog, open_session
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
+    ERR_REFUSED,
     ERR_UNAVAILABLE,
     Clock,
     ErrorReply,
@@ -43,6 +46,10 @@ class ProbeServiceParams:
     watchdog_stall_s: float = 5.0
     """The health token is withdrawn (the supervisor restarts the probe as hung) when the loop
     is stuck this long [s]; it passes at least every 0.1 s plus one publish when healthy."""
+    laser_arm_token_file: str | None = None
+    """A file holding the secret a ProbeConfigRequest must carry (``arm_token``) to switch the
+    laser on over ``srv/probe/config``; None: the laser cannot be armed over the network. Keep
+    it readable by the probe's user only."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.watchdog_stall_s) and self.watchdog_stall_s > 0):
@@ -72,23 +79,68 @@ def numbered(chunk: ScanChunk, per_reading: bool) -> Message:
     return replace(chunk.scan, header=Header(seq=seq, stamp_ns=header.stamp_ns, frame=header.frame))
 
 
-def config_handler(driver: ProbeDriver):
-    """The srv/probe/config handler: apply a ProbeConfigRequest, reply the settings."""
+def config_handler(driver: ProbeDriver, arm_token: str | None = None):
+    """The srv/probe/config handler: apply a ProbeConfigRequest, reply the settings.
+
+    ``arm_laser`` is honoured only when ``arm_token`` is set, the request carries the same
+    token, and the driver can arm its laser (the serial driver; its head refuses while the
+    interlock is open). Settings are applied before the laser is switched on, and a refused
+    arm leaves it off."""
 
     def handle(request: ProbeConfigRequest) -> Message:
+        if request.arm_laser:
+            refusal = arm_refusal(driver, arm_token, request.arm_token)
+            if refusal is not None:
+                log.warning("laser arm request refused: %s", refusal)
+                return ErrorReply(code=ERR_REFUSED, message=refusal)
         try:
             settings = driver.configure(request.integration_time_s, request.laser_power_mw)
         except ValueError as err:
             return ErrorReply(code=ERR_BAD_REQUEST, message=str(err))
         except DriverError as err:  # the instrument timed out or went away
             return ErrorReply(code=ERR_UNAVAILABLE, message=str(err))
+        if request.arm_laser:
+            try:
+                driver.arm_laser()  # type: ignore[attr-defined]  (arm_refusal checked it)
+            except DriverError as err:  # interlock open, not connected, no emission
+                log.warning("laser arm request refused by %s: %s", driver.probe_id, err)
+                return ErrorReply(code=ERR_REFUSED, message=f"laser not armed: {err}")
+        laser_on = getattr(driver, "laser_emitting", None)
         return ProbeConfigReply(
             probe_id=driver.probe_id,
             integration_time_s=settings.integration_time_s,
             laser_power_mw=settings.laser_power_mw,
+            laser_on=None if laser_on is None else bool(laser_on),
         )
 
     return handle
+
+
+def arm_refusal(driver: ProbeDriver, expected: str | None, given: str) -> str | None:
+    """Why an arm request must be refused, or None when it may go to the driver."""
+    if not expected:
+        return (f"{driver.probe_id}: the laser cannot be armed over the network "
+                "(probe.laser_arm_token_file is not set)")  # fmt: skip
+    if not hmac.compare_digest(given.encode(), expected.encode()):
+        return f"{driver.probe_id}: not authorised to arm the laser (wrong arm_token)"
+    if not callable(getattr(driver, "arm_laser", None)):
+        return f"{driver.probe_id}: this driver has no laser to arm on request"
+    return None
+
+
+def read_arm_token(path: str | None) -> str | None:
+    """The arm token from ``path`` (stripped; None for no path). DriverError naming the file
+    when it cannot be read or is empty: a probe told to accept arm requests must not start
+    without its secret."""
+    if path is None:
+        return None
+    try:
+        token = Path(path).read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DriverError(f"probe.laser_arm_token_file {path}: cannot read it ({err})") from err
+    if not token:
+        raise DriverError(f"probe.laser_arm_token_file {path}: the file is empty")
+    return token
 
 
 def main(
@@ -100,6 +152,7 @@ def main(
 ) -> int:
     """Run the probe service until ``stop`` is set; returns the exit status (0)."""
     spec = DRIVERS[params.driver]
+    arm_token = read_arm_token(params.laser_arm_token_file)
     clock = SimClock()
     per_reading = params.publish == "per_reading"
     driver = spec.build(driver_params, DriverContext(clock, per_reading))
@@ -107,7 +160,7 @@ def main(
         if stop.is_set():
             return 0
         with open_session(bus_config) as bus:
-            handles = _declare(bus, spec.uses_sim_clock, clock, driver, name)
+            handles = _declare(bus, spec.uses_sim_clock, clock, driver, name, arm_token)
             try:
                 _loop(bus, driver, params, stop, _Health(bus, name, params.watchdog_stall_s))
             finally:
@@ -121,7 +174,8 @@ def main(
 
 
 def _declare(
-    bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, name: str
+    bus: Bus, uses_clock: bool, clock: SimClock, driver: ProbeDriver, name: str,
+    arm_token: str | None = None,
 ) -> dict[str, Any]:
     handles: dict[str, Any] = {}
     if uses_clock:
@@ -129,7 +183,7 @@ def _declare(
             keys.SIM_CLOCK, Clock, lambda msg: clock.advance(msg.sim_time_ns)
         )
     handles[keys.SRV_PROBE_CONFIG] = bus.queryable(
-        keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver)
+        keys.SRV_PROBE_CONFIG, ProbeConfigRequest, config_handler(driver, arm_token)
     )
     log.info("ready: %s publishing on %s", driver.probe_id, bus.key(keys.PROBE_SCAN))
     return handles

@@ -526,3 +526,25 @@ def test_lidar_scan_size_limit_is_checked_both_ways():
     with pytest.raises(CodecError, match="LidarScan: payload of 1048577 bytes exceeds the limit"):
         codec.decode_as(m.LidarScan, b"\x00" * (m.MiB + 1))
     assert codec.decode_as(m.LidarScan, codec.encode(_lidar(beams=60_000))).n_beams == 60_000
+
+
+def test_fields_added_later_decode_to_their_defaults_from_older_payloads():
+    # A ProbeConfigRequest / Reply as 0.1.0 wrote them (no arm_laser, arm_token, laser_on).
+    wire = _wire(m.ProbeConfigRequest(laser_power_mw=50.0))
+    for name in ("arm_laser", "arm_token"):
+        del wire["body"][name]
+    old = codec.decode(_pack(wire))
+    assert old == m.ProbeConfigRequest(laser_power_mw=50.0)
+    assert old.arm_laser is False and old.arm_token == ""
+    reply = _wire(m.ProbeConfigReply(probe_id="p", integration_time_s=0.1, laser_power_mw=1.0))
+    del reply["body"]["laser_on"]
+    assert codec.decode(_pack(reply)).laser_on is None
+    # A field that was always there is still required.
+    del wire["body"]["laser_power_mw"]
+    with pytest.raises(CodecError, match=r"missing fields \['laser_power_mw'\]"):
+        codec.decode(_pack(wire))
+    # New payloads round-trip the new fields.
+    armed = m.ProbeConfigRequest(arm_laser=True, arm_token="t")
+    assert codec.decode(codec.encode(armed)) == armed
+    with pytest.raises(ValueError, match="arm_laser: cannot arm the laser and set laser_power_mw 0"):
+        m.ProbeConfigRequest(arm_laser=True, laser_power_mw=0.0)

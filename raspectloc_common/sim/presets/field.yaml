@@ -100,3 +100,7 @@ filter:
   # rotates, so a scan between updates is most of a turn). The probe and lidar mounts come
   # from mount.nominal and lidar.mount above (raspectloc_common.experiment.filter_params_for).
   accumulate_readings: true
+  # Chosen by consistency (benchmarks/reports/2026-12-17-tempering.md, tour 0, seeds 0-2):
+  # 0.05 is the largest tried whose mean 2-D NEES lies in 1-4 here (3.42; 0.1 gives 7.32,
+  # over-confident). The paper preset keeps the default 0.1 (NEES 1.30 there).
+  reading_temperature: 0.05

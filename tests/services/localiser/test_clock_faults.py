@@ -35,6 +35,10 @@ DURATION_S = 12.0
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
+    return corridor_scenario(tmp_path_factory)
+
+
+def corridor_scenario(tmp_path_factory):
     """A 12 s corridor run along y = 7.5 m from x = 2 m at 0.5 m/s: 61 scans, 61 bearings."""
     preset_path = tmp_path_factory.mktemp("preset") / "small.yaml"
     preset_path.write_text("base: paper\nscan:\n  bearings: 61\n")

@@ -325,3 +325,56 @@ def test_clock_alignment_tracks_a_drifting_device_clock(tmp_path):
     finally:
         drv.close()
         emu.stop()
+
+
+class TestArmOverSrvProbeConfig:
+    """``srv/probe/config`` arms the laser only when authorised and the interlock is closed."""
+
+    def test_armed_with_the_token_and_the_interlock_closed(self, emulator, make_driver):
+        drv = make_driver()
+        reply = config_handler(drv, "s3cret")(ProbeConfigRequest(arm_laser=True, arm_token="s3cret"))
+        assert isinstance(reply, ProbeConfigReply) and reply.laser_on is True
+        assert emulator.laser_on
+
+    @pytest.mark.parametrize(
+        ("configured", "given", "why"),
+        [(None, "s3cret", "cannot be armed over the network"),
+         ("s3cret", "", "not authorised"), ("s3cret", "s3cre", "not authorised")],
+    )  # fmt: skip
+    def test_refused_without_authorisation(self, emulator, make_driver, configured, given, why):
+        drv = make_driver()
+        reply = config_handler(drv, configured)(
+            ProbeConfigRequest(arm_laser=True, arm_token=given, laser_power_mw=200.0)
+        )
+        assert isinstance(reply, ErrorReply) and reply.code == "refused" and why in reply.message
+        # Nothing of a refused request is applied, and the laser never saw an enable.
+        assert emulator.power_mw == pytest.approx(100.0)
+        assert not emulator.laser_on and True not in enables(emulator)
+
+    def test_refused_with_the_interlock_open(self, emulator, make_driver):
+        drv = make_driver()
+        emulator.set_interlock(False)
+        reply = config_handler(drv, "s3cret")(ProbeConfigRequest(arm_laser=True, arm_token="s3cret"))
+        assert isinstance(reply, ErrorReply) and reply.code == "refused"
+        assert "INTERLOCK_OPEN" in reply.message
+        assert not emulator.laser_on
+        # Closing the interlock is not enough: the laser waits for the next authorised request.
+        emulator.set_interlock(True)
+        read_chunks(drv, 1)
+        assert not emulator.laser_on
+        reply = config_handler(drv, "s3cret")(ProbeConfigRequest(arm_laser=True, arm_token="s3cret"))
+        assert isinstance(reply, ProbeConfigReply) and reply.laser_on and emulator.laser_on
+
+
+def test_arm_token_file_is_read_strictly(tmp_path):
+    from services.probe.service import read_arm_token
+
+    assert read_arm_token(None) is None
+    path = tmp_path / "token"
+    path.write_text("  abc\n")
+    assert read_arm_token(str(path)) == "abc"
+    path.write_text("\n")
+    with pytest.raises(DriverError, match=f"{path}: the file is empty"):
+        read_arm_token(str(path))
+    with pytest.raises(DriverError, match="cannot read it"):
+        read_arm_token(str(tmp_path / "missing"))
