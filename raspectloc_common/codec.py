@@ -188,6 +188,7 @@ _BODIES: dict[type, dict[str, Kind]] = {
         "integration_time_s": FLOAT,
         "laser_power_mw": FLOAT,
         "probe_id": STR,
+        "valid": optional(array(("|b1",), 1)),
     },
     m.LidarScan: {
         "angles": array(("<f8",), 1),
@@ -206,6 +207,7 @@ _BODIES: dict[type, dict[str, Kind]] = {
         "particle_count": INT,
         "converged": BOOL,
         "update_stamp_ns": INT,
+        "from_update": BOOL,
     },
     m.ParticleCloud: {"poses": array(FLOATS, 2), "weights": array(FLOATS, 1)},
     m.Diagnostics: {"service": STR, "counters": COUNTERS},
@@ -239,11 +241,23 @@ _BODIES: dict[type, dict[str, Kind]] = {
 _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
 # Body fields added after a type's first release, with the value a payload written before them
 # decodes to (the additive rule: a new field is optional with a default, so everything ever
-# written still decodes; the schema version stays). Every other field must be present.
+# written still decodes; the schema version stays). Every other field must be present. The
+# encoder leaves an added field out while it holds its default.
 _ADDED: dict[type, dict[str, Any]] = {
+    m.ProbeScan: {"valid": None},
     m.ProbeConfigRequest: {"arm_laser": False, "arm_token": ""},
     m.ProbeConfigReply: {"laser_on": None},
+    m.PoseEstimate: {"from_update": True},
 }
+
+
+def _is_default(value: Any, default: Any) -> bool:
+    """Whether an added field holds its default, so the payload leaves it out: a message that
+    does not use a field added later encodes exactly as before it existed (and older readers
+    still read it)."""
+    if default is None:
+        return value is None
+    return type(value) is type(default) and value == default
 
 
 def body_fields(cls: type[m.Message]) -> tuple[str, ...]:
@@ -262,7 +276,12 @@ def encode(msg: m.Message) -> bytes:
         raise CodecError(f"encode: expected a raspectloc message, got {cls.__name__}")
     h = msg.header
     header = {"v": cls.VERSION, "seq": h.seq, "stamp_ns": h.stamp_ns, "frame": h.frame}
-    body = {name: enc(getattr(msg, name)) for name, (enc, _dec) in spec.items()}
+    added = _ADDED.get(cls, {})
+    body = {
+        name: enc(getattr(msg, name))
+        for name, (enc, _dec) in spec.items()
+        if not (name in added and _is_default(getattr(msg, name), added[name]))
+    }
     data = msgpack.packb({"type": cls.TYPE_NAME, "header": header, "body": body}, use_bin_type=True)
     if len(data) > cls.MAX_BYTES:
         raise CodecError(

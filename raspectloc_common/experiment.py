@@ -156,6 +156,7 @@ def run_scenario(
                 readings.ranges,
                 readings.spectra,
                 readings.has_spectrum,
+                valid=None if readings.saturated is None else ~readings.saturated,
             )
         )
         t3 = time.perf_counter()

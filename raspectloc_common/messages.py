@@ -250,6 +250,9 @@ class ProbeScan(Message):
     integration_time_s : float, [s], > 0
     laser_power_mw : float, [mW], >= 0
     probe_id : str, which probe (instrument name or sim preset)
+    valid : ndarray bool, shape (R,), or None (added in 0.2; older payloads decode as None):
+        False for a reading the driver flags as bad (a saturated pixel, a fault during its
+        integration); the localiser takes no material evidence from it. None: all valid.
     """
 
     header: Header = field(default_factory=Header)
@@ -262,6 +265,7 @@ class ProbeScan(Message):
     integration_time_s: float
     laser_power_mw: float
     probe_id: str = ""
+    valid: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -283,8 +287,12 @@ class ProbeScan(Message):
             "has_spectrum": _array("has_spectrum", self.has_spectrum, "b", np.bool_, 1),
             "spectra": _array("spectra", self.spectra, "iuf", None, 2),
         }
+        names = ["bearings", "ranges", "has_spectrum"]
+        if self.valid is not None:
+            out["valid"] = _array("valid", self.valid, "b", np.bool_, 1)
+            names.append("valid")
         r = out["stamps_ns"].shape[0]
-        for name in ("bearings", "ranges", "has_spectrum"):
+        for name in names:
             if out[name].shape[0] != r:
                 raise ValueError(
                     f"{name}: expected {r} readings (as stamps_ns), got {out[name].shape[0]}"
@@ -404,9 +412,13 @@ class Clock(Message):
 class PoseEstimate(Message):
     """Localiser output in the map frame.
 
-    header.stamp_ns is the time the estimate refers to (the last reading used);
-    update_stamp_ns is when the update finished (latency = update_stamp_ns - header.stamp_ns).
+    header.stamp_ns is the time the estimate refers to (the last reading used, or for a pose
+    between updates the odometry sample it is based on); update_stamp_ns is when it was made
+    (latency = update_stamp_ns - header.stamp_ns).
     covariance : ndarray float64, shape (3, 3), [m^2, m^2, rad^2] (x, y, yaw)
+    from_update (added in 0.2; older payloads decode as True, all they had): True for the
+    pose of a filter update, False for a pose between updates (the last update's map->odom
+    correction applied to newer odometry, its covariance grown by the motion since).
     """
 
     header: Header = field(default_factory=Header)
@@ -415,6 +427,7 @@ class PoseEstimate(Message):
     particle_count: int
     converged: bool
     update_stamp_ns: int
+    from_update: bool = True
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -423,6 +436,7 @@ class PoseEstimate(Message):
         _set(self, "particle_count", _int("particle_count", self.particle_count))
         _set(self, "converged", _bool("converged", self.converged))
         _set(self, "update_stamp_ns", _int("update_stamp_ns", self.update_stamp_ns))
+        _set(self, "from_update", _bool("from_update", self.from_update))
 
 
 @_message(version=1, max_bytes=24 * MiB)

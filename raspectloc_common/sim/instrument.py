@@ -297,6 +297,12 @@ class InstrumentSimulator:
         counts = np.rint(electrons, out=electrons)
         return np.clip(counts, 0.0, prm.full_scale_counts, out=counts)
 
+    @property
+    def saturation_counts(self) -> float:
+        """The count a saturated pixel reads: full well through the ADC, or its full scale."""
+        prm = self.params
+        return float(min(np.rint(prm.full_well_e * prm.adc_gain_counts_per_e), prm.full_scale_counts))
+
     def _background(self, amp: NDArray, centre: NDArray, width: NDArray) -> NDArray:
         """amp * g * R / max R (K, N): g evaluated on every ``_coarse_step``-th pixel, then
         linearly interpolated (g is >= 600 cm^-1 wide: error < 1e-3 of its peak; exp on every

@@ -173,6 +173,9 @@ class ProbeReadings:
     truth_poses: NDArray[np.float64]
     truth_range: NDArray[np.float64]
     truth_material: NDArray[np.int32]
+    saturated: NDArray[np.bool_] | None = None
+    """(R,) True where a pixel of the reading's raw counts reads the detector's saturation
+    level (what a driver flags as a bad reading); None: not known (all False)."""
 
     def __len__(self) -> int:
         return int(self.stamps.size)
@@ -256,15 +259,21 @@ class ProbeSimulator:
         has = material >= 0
         has[has] = self._usable[material[has]]
         spectra = np.full((b.size, self.map.axis.n), np.nan)
+        saturated = np.zeros(b.size, dtype=bool)
         if has.any() and self.instrument is not None:
-            spectra[has] = self._instrument_counts(hits.legend[has], rng_true[has], rng)
+            spectra[has], saturated[has] = self._instrument_counts(
+                hits.legend[has], rng_true[has], rng
+            )
         elif has.any():
             spectra[has] = self._counts(material[has], rng_true[has], rng)
+            saturated[has] = np.any(spectra[has] >= self.params.full_scale_counts, axis=1)
         ranges = np.full(b.size, np.nan)
         if with_ranges and hit.any():
             noise = rng.standard_normal(int(hit.sum())) * self.params.range_noise_sigma_m
             ranges[hit] = np.maximum(rng_true[hit] + noise, 0.0)
-        return ProbeReadings(t, b, ranges, spectra, has, self.map.axis, p, rng_true, material)
+        return ProbeReadings(
+            t, b, ranges, spectra, has, self.map.axis, p, rng_true, material, saturated
+        )
 
     def expected_electrons(
         self,
@@ -306,13 +315,15 @@ class ProbeSimulator:
 
     def _instrument_counts(
         self, legend: NDArray, ranges: NDArray, rng: np.random.Generator
-    ) -> NDArray[np.float64]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Counts on the map's axis and whether a pixel saturated (on the raw pixels)."""
         prm = self.params
         counts = self.instrument.read(
             self._legend_source[legend], np.maximum(ranges, prm.min_range_m), prm.exposure, rng,
             integration_time_s=prm.integration_time_s,
         )  # fmt: skip
-        return to_library_axis(counts, self._pixel_wn, self.map.axis)
+        saturated = np.any(counts >= self.instrument.saturation_counts, axis=1)
+        return to_library_axis(counts, self._pixel_wn, self.map.axis), saturated
 
     def _check(self, poses, bearings, stamps) -> tuple[NDArray, NDArray, NDArray]:
         p = np.asarray(poses, dtype=np.float64)

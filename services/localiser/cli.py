@@ -36,7 +36,7 @@ Config file (YAML; unknown keys are errors; relative paths are from the working 
     converged_std_m: 0.3        # converged: heaviest cluster's position std below this,
     converged_min_weight: 0.95  # its share of the weight at least this,
     converged_yaw_std_rad: 0.35 # its circular heading std below this
-    pose_rate_hz: 0.0           # poses between updates, up to this rate (e.g. 50); 0 = only at updates
+    pose_rate_hz: 50.0          # poses between updates, up to this rate; 0 = only at updates
     latency_window: 1000
 """
 

@@ -196,6 +196,13 @@ class OdometryFeeder:
         self._newest_pose = pose
         self.counts["received"] += 1
 
+    def source_frame(self, pose: np.ndarray) -> np.ndarray:
+        """``pose`` (the engine's odometry, continuous across jumps) in the odometry source's
+        own frame as it reports poses now: what a localiser started afresh would see. After a
+        jump (a restarted source) the two differ by the correction the feeder applies."""
+        pose = np.asarray(pose, dtype=np.float64)
+        return pose if self._offset is None else compose(inverse(self._offset), pose)
+
     @property
     def newest_pose(self) -> tuple[float, float, float] | None:
         """The newest accepted odometry pose (odom frame), fed or not; None before any."""
@@ -304,7 +311,7 @@ def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:
 
     Spectra on another axis are resampled linearly (bins outside the probe's axis read 0).
     A scan with ``laser_power_mw == 0`` is a laser-off scan: its readings carry no material
-    evidence (their ranges still count).
+    evidence (their ranges still count); so do readings the driver flags (``valid`` False).
     """
     counts = np.asarray(msg.spectra, dtype=np.float64)
     if not msg.axis.same_as(axis):
@@ -316,6 +323,7 @@ def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:
         counts=counts,
         has_spectrum=np.asarray(msg.has_spectrum, dtype=bool),
         laser_on=msg.laser_power_mw > 0,
+        valid=None if msg.valid is None else np.asarray(msg.valid, dtype=bool),
     )
 
 

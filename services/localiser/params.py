@@ -93,13 +93,11 @@ class LocaliserParams:
     converged_yaw_std_rad: float = 0.35
     """Converged needs the heaviest cluster's circular heading std sqrt(-2 ln R) below this
     [rad]."""
-    pose_rate_hz: float = 0.0
+    pose_rate_hz: float = 50.0
     """Highest rate of poses between filter updates [Hz, in odometry stamp time]: each
     odometry sample yields a pose on loc/pose (the last update's map->odom correction applied
     to it, stamped with the sample's stamp), at most this often on average; 50 Hz passes every
-    sample of a 50 Hz odometry. 0 (the default for now): poses only at filter updates. Opt-in
-    while a restart across an odometry restart can leave the between-update poses offset
-    (seen in tests/services/test_process_faults.py; issue 12 is open)."""
+    sample of a 50 Hz odometry (the default). 0: poses only at filter updates."""
     no_spectra_warn_s: float = 10.0
     """When scans keep coming but none has carried a usable spectrum (laser off, or no reading
     with a spectrum) for this long [s, scan stamp time], the localiser warns once and reports

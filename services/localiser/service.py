@@ -130,7 +130,8 @@ _LIDAR_RING = 64  # 6.4 s of a 10 Hz lidar: drained before every probe scan
 _ENGINE_COUNTERS = ("readings_used", "readings_accumulated", "readings_buffered",
                     "readings_dropped_buffer", "readings_dropped_age", "readings_dropped_odometry",
                     "lidar_scans_used", "lidar_scans_unused", "lidar_scans_outside_odometry",
-                    "updates_without_lidar")  # fmt: skip
+                    "updates_without_lidar", "readings_no_laser", "readings_invalid",
+                    "readings_foreign")  # fmt: skip
 
 
 class _Command:
@@ -560,7 +561,7 @@ class LocaliserService:
             header=Header(seq=self.counts["pose_seq"], stamp_ns=stamp_ns, frame="map"),
             pose=Pose2D(*(float(v) for v in pose)), covariance=cov,
             particle_count=int(last.particles), converged=bool(last.modes.converged),
-            update_stamp_ns=time.time_ns(),
+            update_stamp_ns=time.time_ns(), from_update=False,
         )  # fmt: skip
         bus.publish(keys.LOC_POSE, msg, block=self.params.lockstep)
         with self._status_lock:
@@ -688,6 +689,10 @@ class LocaliserService:
         self._next_save = now + self.params.state_period_s
         try:
             odom = self.engine.last_update_odometry
+            # Saved in the odometry source's own frame: a restarted localiser starts without
+            # the feeder's jump correction, so that is the frame it carries the pose in.
+            if odom is not None:
+                odom = self.feeder.source_frame(odom)
             save_state(path, SavedPose(est.pose, est.covariance, self._last_stamp_ns, odom))
         except OSError as err:
             log.warning("cannot save the pose to %s: %s", path, err)

@@ -43,7 +43,8 @@ class StateError(RaSpectLocError):
 @dataclass(frozen=True)
 class SavedPose:
     """pose : (3,) [m, m, rad]; covariance : (3, 3) [m^2, m^2, rad^2]; stamp_ns : int [ns];
-    odom : (3,) odometry pose (odom frame) at the same instant, or None (older files)."""
+    odom : (3,) odometry pose at the same instant in the odometry source's own frame (as it
+    reports poses when saved, without the localiser's jump correction), or None (older files)."""
 
     pose: np.ndarray
     covariance: np.ndarray

@@ -41,6 +41,13 @@ A real instrument over a serial line (protocol: services/probe/PROTOCOL.md; try 
       laser_power_mw: 100.0
       arm_laser_at_start: false  # the laser is only ever enabled on an explicit request
       axis_map: maps/hotel       # resample spectra onto this map's axis
+    laser_arm_token_file: state/arm-token   # optional: allow arming over srv/probe/config
+
+The laser stays off after a reconnect or a watchdog trip. With ``laser_arm_token_file`` set,
+a ProbeConfigRequest with ``arm_laser: true`` and the file's secret in ``arm_token`` switches
+it on again, when the head's interlock is closed (else ErrorReply ``refused`` naming
+INTERLOCK_OPEN; a wrong or missing token, or no token file: ``refused`` as well, and nothing
+of the request is applied). Without the file the laser can only be armed at the probe itself.
 
 Keys (under the root): publishes probe/scan (ProbeScan); subscribes sim/clock (Clock, sim
 driver: scan i is published once the clock reaches its last reading's stamp); serves

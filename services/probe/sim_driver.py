@@ -168,6 +168,9 @@ class SimProbeDriver:
             spectra = spectra.astype(np.float32)
         # The probe's own clock (the preset's clock offset and drift), not the release times.
         stamps = to_ns(readings.stamps[lo:hi])
+        # A saturated reading is flagged, as an instrument's driver does (None: none this scan).
+        saturated = None if readings.saturated is None else readings.saturated[lo:hi] & has
+        valid = None if saturated is None or not saturated.any() else ~saturated
         return ProbeScan(
             header=Header(seq=0, stamp_ns=int(stamps[-1]), frame="robot"),
             stamps_ns=stamps,
@@ -179,6 +182,7 @@ class SimProbeDriver:
             integration_time_s=settings.integration_time_s,
             laser_power_mw=settings.laser_power_mw,
             probe_id=self.probe_id,
+            valid=valid,
         )
 
     def close(self) -> None:

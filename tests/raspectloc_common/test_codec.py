@@ -531,14 +531,16 @@ def test_lidar_scan_size_limit_is_checked_both_ways():
 def test_fields_added_later_decode_to_their_defaults_from_older_payloads():
     # A ProbeConfigRequest / Reply as 0.1.0 wrote them (no arm_laser, arm_token, laser_on).
     wire = _wire(m.ProbeConfigRequest(laser_power_mw=50.0))
-    for name in ("arm_laser", "arm_token"):
-        del wire["body"][name]
+    # At their defaults the added fields are left out: the payload is 0.1.0's exactly.
+    assert set(wire["body"]) == {"integration_time_s", "laser_power_mw"}
     old = codec.decode(_pack(wire))
     assert old == m.ProbeConfigRequest(laser_power_mw=50.0)
     assert old.arm_laser is False and old.arm_token == ""
     reply = _wire(m.ProbeConfigReply(probe_id="p", integration_time_s=0.1, laser_power_mw=1.0))
-    del reply["body"]["laser_on"]
+    assert "laser_on" not in reply["body"]
     assert codec.decode(_pack(reply)).laser_on is None
+    lit = m.ProbeConfigReply(probe_id="p", integration_time_s=0.1, laser_power_mw=1.0, laser_on=False)
+    assert _wire(lit)["body"]["laser_on"] is False and codec.decode(codec.encode(lit)) == lit
     # A field that was always there is still required.
     del wire["body"]["laser_power_mw"]
     with pytest.raises(CodecError, match=r"missing fields \['laser_power_mw'\]"):
@@ -548,3 +550,14 @@ def test_fields_added_later_decode_to_their_defaults_from_older_payloads():
     assert codec.decode(codec.encode(armed)) == armed
     with pytest.raises(ValueError, match="arm_laser: cannot arm the laser and set laser_power_mw 0"):
         m.ProbeConfigRequest(arm_laser=True, laser_power_mw=0.0)
+
+
+def test_probe_scan_validity_flags_round_trip_and_older_scans_have_none():
+    flagged = _scan(valid=[True, False])
+    out = codec.decode_as(m.ProbeScan, codec.encode(flagged))
+    np.testing.assert_array_equal(out.valid, [True, False])
+    wire = _wire(_scan())
+    assert "valid" not in wire["body"]  # as 0.1.0 wrote it
+    assert codec.decode_as(m.ProbeScan, _pack(wire)).valid is None
+    with pytest.raises(ValueError, match="valid: expected 2 readings"):
+        _scan(valid=[True])

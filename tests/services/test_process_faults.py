@@ -72,6 +72,7 @@ class Watch:
     def __init__(self, bus) -> None:
         self.health: list[tuple[float, str, bool]] = []
         self.poses: list[tuple[float, int, float, float]] = []
+        self.updates: list[tuple[float, int, float, float]] = []
         self.truth: list[tuple[int, float, float]] = []
         self._lock = threading.Lock()
         bus.watch_health(self._on_health)
@@ -84,6 +85,8 @@ class Watch:
 
     def _on_pose(self, m: PoseEstimate) -> None:
         self.poses.append((time.monotonic(), m.header.stamp_ns, m.pose.x, m.pose.y))
+        if m.from_update:  # the filter's own updates (not the odometry-rate poses between)
+            self.updates.append((time.monotonic(), m.header.stamp_ns, m.pose.x, m.pose.y))
 
     def _on_truth(self, m: Truth) -> None:
         self.truth.append((m.header.stamp_ns, m.pose.x, m.pose.y))
@@ -110,9 +113,9 @@ class Watch:
         return out
 
     def converged(self, tolerance: float = 0.3) -> bool:
-        # The last few poses: between updates they come at the odometry rate, and the newest
-        # may be a tick ahead of the newest truth received (errors() skips those).
-        errors = self.errors(self.poses[-6:])[-3:]
+        # The last few updates: poses between updates keep coming from odometry alone while
+        # the filter waits (e.g. for a restarted probe), so they do not show convergence.
+        errors = self.errors(self.updates[-6:])[-3:]
         return len(errors) == 3 and max(errors) < tolerance
 
 
@@ -150,12 +153,6 @@ def _pid(sup: TimedSupervisor, name: str) -> int:
     return int(sup.line_after(0, rf"\[supervisor\] {name} started \(pid (\d+)\)", 60)[1].group(1))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known bug (issue 17): a pose saved after an odometry rebase is carried across a "
-    "localiser restart off by the earlier correction; after the odometry is killed and "
-    "restarted, the resumed localiser was 4-4.6 m off in 3 of 6 runs of this session",
-)
 def test_kill_each_hang_resume_and_give_up(tmp_path, reliability_figures):
     path, endpoint, root = _deployment(tmp_path)
     figures = reliability_figures
@@ -221,11 +218,11 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not watch.converged():
         time.sleep(0.1)
-    assert watch.converged(), f"no convergence: {len(watch.poses)} poses"
+    assert watch.converged(), f"no convergence: {len(watch.updates)} updates"
     # The localiser saves only poses its own mode analysis calls converged; that can lag the
     # error seen here by an update or two (a CI run saved at 21.0 s, not at the 22.8 s pose):
     # a pose saved within 5 s (sim time) of the one that showed convergence will do.
-    converged_stamp = watch.poses[-1][1] - 5_000_000_000
+    converged_stamp = watch.updates[-1][1] - 5_000_000_000
     state = run_dir / "localiser-state.json"
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and _saved_stamp(state) < converged_stamp:
@@ -236,12 +233,21 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     _, m = sup.line_after(t_kill, r"\[localiser\].*(initial pose: .*)", 30)
     figures["localiser_initial_after_restart"] = m.group(1)
     assert "saved" in m.group(1) and "falling back" not in m.group(1), m.group(1)
+    # Poses (updates and the odometry-rate ones between) until five can be scored against
+    # the truth (the newest may be a tick ahead of the newest truth received).
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and len([p for p in watch.poses if p[0] > t_kill]) < 6:
+    while time.monotonic() < deadline:
+        after = [p for p in watch.poses if p[0] > t_kill]
+        errors = watch.errors(after)
+        if len(errors) >= 5:
+            break
         time.sleep(0.1)
-    after = [p for p in watch.poses if p[0] > t_kill]
-    errors = watch.errors(after)
-    assert len(errors) >= 5, f"{len(after)} poses after the localiser restart"
+    truth_span = (watch.truth[0][0], watch.truth[-1][0]) if watch.truth else None
+    assert len(errors) >= 5, (
+        f"{len(after)} poses after the localiser restart, {len(errors)} within the truth "
+        f"{truth_span}; stamps {[p[1] for p in after[:10]]}; "
+        + "\n".join(line for line in sup.lines[-400:] if "[localiser]" in line)
+    )
     figures["localiser_error_first_pose_after_resume_m"] = round(errors[0], 3)
     figures["localiser_error_max_first_5_after_resume_m"] = round(max(errors[:5]), 3)
     figures["localiser_first_pose_after_kill_s"] = round(after[0][0] - t_kill, 3)

@@ -261,3 +261,19 @@ def test_instrument_default_is_the_library_path_and_axis_must_fit():
     np.testing.assert_array_equal(a.spectra, b.spectra)
     with pytest.raises(ValueError, match="axis: library range 100..1300 cm"):
         _instrument_sim(wavelength_coeffs=(800.0, 0.05, 0.0, 0.0))
+
+
+def test_saturated_readings_are_flagged_on_both_paths():
+    # Far from the wall: no pixel near full well; a hundred times the signal: every one.
+    poses, bearings = _repeat([1.05, 1.05, 0.0], EAST, 5)
+    rng = np.random.default_rng(0)
+    weak = _instrument_sim(cosmic_ray_rate=0.0).read(poses, bearings, rng)
+    assert weak.saturated is not None and not weak.saturated.any()
+    strong = _instrument_sim(cosmic_ray_rate=0.0, peak_signal_e_at_1m=1e8).read(poses, bearings, rng)
+    assert strong.saturated.all() and strong.has_spectrum.all()
+    lib = ProbeSimulator(
+        tiny_map(), dataclasses.replace(QUIET, peak_signal_e_at_1m=1e9, full_scale_counts=65_535.0)
+    )
+    assert lib.read(poses, bearings, rng).saturated.all()
+    none = ProbeSimulator(tiny_map(), QUIET).read(*_repeat([1.05, 1.05, 0.0], NORTH, 3), rng)
+    assert not none.has_spectrum.any() and not none.saturated.any()

@@ -330,3 +330,31 @@ def test_after_an_odometry_outage_a_scan_waits_instead_of_being_from_the_future(
     timer.join()
     assert h.counter("scans_rejected_future") == 1
     assert h.counter("scans_processed") == processed + 1
+
+
+def test_a_pose_saved_after_an_odometry_jump_resumes_in_the_right_place(built, tmp_path):
+    # The odometry source restarts (its poses jump back to the origin); the localiser corrects
+    # for the jump, converges and saves; then the localiser restarts too and carries the saved
+    # pose by the odometry it now sees (the restarted source's frame, with no correction).
+    state = str(tmp_path / "state.json")
+    h = Harness(built, tmp_path, state_file=state)
+    h.run(range(0, 20))
+    origin = -h.scenario.odometry.poses[h.next_odom]
+    origin[2] = 0.0
+    h.run(range(20, 40), offset=origin)
+    assert h.counter("odometry_jumps") == 1
+    assert h.service._last.modes.converged
+    h.service._save_state(force=True)
+    # Resumed 1 s (30 odometry samples) later.
+    (tmp_path / "resumed").mkdir()
+    h2 = Harness(built, tmp_path / "resumed", state_file=state,
+                 initial={"mode": "saved", "sigma": [0.05, 0.05, 0.02]})  # fmt: skip
+    j = h.next_odom + 30
+    h2.odometry(j, offset=origin)
+    h2.service._step(h2.bus, h2.stop)
+    assert h2.service._initialised
+    pose = h2.service.engine.estimate().pose
+    truth = h.scenario.truth
+    t = h.scenario.odometry.stamps[j]
+    tx, ty = (np.interp(t, truth.stamps, truth.poses[:, k]) for k in (0, 1))
+    assert math.hypot(pose[0] - tx, pose[1] - ty) < 0.3, (pose, (tx, ty))

@@ -47,3 +47,11 @@ def test_the_localiser_reports_a_stretch_without_usable_spectra(built, tmp_path,
     assert h.counter("no_usable_spectra") == 0 and h.counter("no_usable_spectra_s") == 0.0
     assert h.counter("no_usable_spectra_alarms") == 1
     assert "usable spectra again after" in caplog.text
+
+
+def test_readings_the_driver_flags_carry_no_material_evidence():
+    axis = SpectralAxis.linear(100.0, 200.0, 11)
+    msg = _scan(axis, np.ones((3, 11)))
+    assert engine_scan(msg, axis).valid is None
+    flagged = engine_scan(replace(msg, valid=np.array([True, False, True])), axis)
+    np.testing.assert_array_equal(flagged.valid, [True, False, True])

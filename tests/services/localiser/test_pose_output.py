@@ -124,6 +124,8 @@ def test_poses_at_the_odometry_rate_are_the_correction_applied_to_odometry(
     between = [p for p in poses if p.header.stamp_ns in set(odom_ns.tolist())]
     assert len(updates) + len(between) == len(poses)
     assert len(updates) == counters["updates"] >= 4
+    # The message says which kind each pose is.
+    assert all(p.from_update for p in updates) and not any(p.from_update for p in between)
     assert len(between) == counters["poses_between_updates"]
     odom_s = odom_ns / 1e9
     last_update = None
