@@ -383,7 +383,7 @@ class MaterialMcl:
             geometry = ScanGeometry(poses, ranges, self.lidar_cache)
             log_lik = log_lik + combine(
                 self.lidar_range_model.probabilities(geometry), None, p.eps_range, 0.0,
-                p.combination, p.reading_temperature, p.fusion,
+                p.combination, p.lidar_reading_temperature, p.fusion,
             )  # fmt: skip
         # A particle inside an obstacle or off the map cannot be the robot.
         free = self.map.is_free_at(poses[:, :2])

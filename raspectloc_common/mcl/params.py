@@ -64,6 +64,11 @@ class FilterParams:
     consistency (benchmarks/reports/2026-12-17-tempering.md): 0.1 keeps the paper preset's mean
     2-D NEES at 1.30 (0.05: 0.35, under-confident; 0.2: far over-confident); the field preset
     sets 0.05 (NEES 3.42; 0.1 gives 7.32)."""
+    lidar_temperature: float | None = None
+    """Per-beam exponent of the tempered product for lidar beams; None: ``reading_temperature``.
+    A lidar's beams are taken at one instant a few degrees apart, so they are more correlated
+    than the probe's readings, and a scan has many more of them than a probe has readings
+    per update: without its own tempering the lidar can outvote the materials."""
     foreign_likelihood: float = 0.2
     """Likelihood of a spectrum under the "foreign spectrum" outcome (an object not in the
     library), on the similarity's 0..1 scale: a reading whose best library likelihood is below
@@ -170,6 +175,8 @@ class FilterParams:
             raise ValueError(
                 f"reading_temperature: must be positive, got {self.reading_temperature}"
             )
+        if self.lidar_temperature is not None and not self.lidar_temperature > 0:
+            raise ValueError(f"lidar_temperature: must be positive, got {self.lidar_temperature}")
         if not 0.0 <= self.foreign_likelihood <= 1.0:
             raise ValueError(
                 f"foreign_likelihood: must lie in [0, 1], got {self.foreign_likelihood}"
@@ -236,6 +243,11 @@ class FilterParams:
         scan's size (kept for callers of the old per-scan rule)."""
         del readings
         return self.reading_temperature
+
+    @property
+    def lidar_reading_temperature(self) -> float:
+        """The tempered product's exponent per lidar beam."""
+        return self.reading_temperature if self.lidar_temperature is None else self.lidar_temperature
 
     @property
     def uses_range(self) -> bool:

@@ -111,10 +111,14 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "labels (SeDAR-style)": {"eps_range": 0.0, "eps_material": 1.0, "material_model": "label"},
     "range only": {"eps_range": 1.0, "eps_material": 0.0},
     "combined 0.5/0.5": {"eps_range": 0.5, "eps_material": 0.5},
+    # The full product of the two sensors' likelihoods (each at its own strength): not in the
+    # default run; the issue's "combined" is 0.5 / 0.5.
+    "combined 1/1": {"eps_range": 1.0, "eps_material": 1.0},
 }  # fmt: skip
+DEFAULT_CONFIGS = [c for c in CONFIGS if c != "combined 1/1"]
 GLOBAL_MODES = ("combined", "range", "materials")
 OPTIONS = ("dataset", "tours", "seeds", "settings", "configs", "particles", "function",
-           "duration_s", "global_seeds", "workers", "report")  # fmt: skip
+           "duration_s", "global_seeds", "filter", "workers", "report")  # fmt: skip
 
 
 def preset_for(setting: Setting) -> Any:
@@ -156,6 +160,7 @@ class Job:
     function: str
     duration_s: float | None
     configs: tuple[str, ...]
+    overrides: tuple[tuple[str, Any], ...] = ()
 
     def label(self) -> str:
         return f"{self.setting} tour {self.tour} seed {self.seed}"
@@ -192,8 +197,9 @@ def run_job(job: Job) -> dict[str, Any]:
                            "library": list(scenario.map.spectrum_names)}  # fmt: skip
     for name in job.configs:
         params = filter_params_for(
-            scenario.preset, particles=job.particles, function=job.function, **CONFIGS[name]
-        )
+            scenario.preset, particles=job.particles, function=job.function,
+            **{**CONFIGS[name], **dict(job.overrides)},
+        )  # fmt: skip
         if params.material_model == "label":
             calibration = _scenario(job, (job.tour + 1) % 3, CALIBRATION_SEED + job.seed)
             counts = measure_confusion(calibration, params)
@@ -225,7 +231,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seeds of the tracking runs (medians over these; default 0 1 2)")  # fmt: skip
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS),
                         metavar="SETTING", help="which settings: " + "; ".join(SETTINGS))  # fmt: skip
-    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS),
+    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=DEFAULT_CONFIGS,
                         metavar="CONFIG", help="which configurations: " + "; ".join(CONFIGS))  # fmt: skip
     parser.add_argument("--particles", type=int, default=1000, help="particles (default 1000)")
     parser.add_argument("--function", default="modl2", help="similarity function (default modl2)")
@@ -233,6 +239,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cut each tour to its first N seconds (for quick checks)")  # fmt: skip
     parser.add_argument("--global-seeds", type=int, default=10,
                         help="seeds 0..N-1 of the global-localisation runs (0: none; default 10)")  # fmt: skip
+    parser.add_argument("--filter", nargs="+", default=[], metavar="KEY=VALUE", dest="filter",
+                        help="filter settings for every run (e.g. lidar_temperature=0.01; YAML values)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--report", type=Path, default=None,
                         help="report path (default benchmarks/reports/<date>-realism.md)")  # fmt: skip
@@ -247,6 +255,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     for name in ("particles", "workers"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    args.overrides = parse_overrides(args.filter)
     if args.global_seeds < 0:
         raise ConfigError(f"--global-seeds: must be >= 0, got {args.global_seeds}")
     if args.duration_s is not None and not args.duration_s > 0:
@@ -259,6 +268,22 @@ def check_arguments(args: argparse.Namespace) -> None:
     if not (Path(args.dataset) / "groundtruth").is_dir() or not sdf.is_file():
         raise ConfigError(f"--dataset: {args.dataset} has no groundtruth/ folder or no "
                           "gazebo/BA00_world.sdf (expected the CVSSP BA00 dataset)")  # fmt: skip
+
+
+def parse_overrides(items: list[str]) -> tuple[tuple[str, Any], ...]:
+    """``KEY=VALUE`` pairs (values read as YAML) checked against FilterParams' fields."""
+    import yaml
+
+    from raspectloc_common.mcl.params import FilterParams
+
+    known = set(FilterParams.__dataclass_fields__)
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise ConfigError(f"--filter: {item!r} is not KEY=VALUE with a FilterParams key")
+        out.append((key, yaml.safe_load(value)))
+    return tuple(out)
 
 
 def prepare_folders(dataset: Path, work: Path, settings: list[str]) -> tuple[dict[str, str], list[str]]:
@@ -302,7 +327,7 @@ def plan_jobs(args: argparse.Namespace, folders: dict[str, str]) -> list[Job]:
     order = sorted(args.settings, key=lambda s: SETTINGS[s].preset != "paper")
     return [
         Job(setting, tour, seed, str(args.dataset), tuple(folders.items()), args.particles,
-            args.function, args.duration_s, tuple(args.configs))
+            args.function, args.duration_s, tuple(args.configs), args.overrides)
         for setting in order for tour in args.tours for seed in args.seeds
     ]  # fmt: skip
 
@@ -317,7 +342,8 @@ def global_jobs(args: argparse.Namespace, folders: dict[str, str]) -> list[dict[
     }  # fmt: skip
     return [
         {**sources[m], "kind": "global", "map": m, "mode": mode, "seed": s,
-         "particles": args.particles, "preset": "field", "duration": None}
+         "particles": args.particles, "preset": "field", "duration": None,
+         "filter": dict(args.overrides)}
         for m in ("hotel", "cvssp") for mode in GLOBAL_MODES for s in range(args.global_seeds)
     ]  # fmt: skip
 
@@ -450,14 +476,18 @@ def targets(rows, settings: list[str], configs: list[str], tours: list[int], glo
             lines.append("- beside it, the beam model without ranges: per-tour medians "
                          + ", ".join(f"{v:.3f}" for v in vals) + " m")  # fmt: skip
     s = "field / Gazebo world"
-    if s in settings and {"combined 0.5/0.5", "range only", "materials, beam"} <= set(configs):
-        comb = _tour_medians(rows, s, "combined 0.5/0.5", tours)
-        check(f"{s}, combined 0.5/0.5", comb, 0.08)
+    for combined in ("combined 0.5/0.5", "combined 1/1"):
+        if s not in settings or combined not in configs:
+            continue
+        comb = _tour_medians(rows, s, combined, tours)
+        check(f"{s}, {combined}", comb, 0.08)
         for other in ("range only", "materials, beam"):
+            if other not in configs:
+                continue
             vals = _tour_medians(rows, s, other, tours)
             better = [c < o for c, o in zip(comb, vals, strict=True)]
-            lines.append(f"- {s}: combined better than {other} on {sum(better)} of {len(tours)} "
-                         f"tours ({other}: " + ", ".join(f"{v:.3f}" for v in vals) + " m)")  # fmt: skip
+            lines.append(f"- {s}: {combined} better than {other} on {sum(better)} of "
+                         f"{len(tours)} tours ({other}: " + ", ".join(f"{v:.3f}" for v in vals) + " m)")  # fmt: skip
     hotel = [r for r in global_rows if r["map"] == "hotel"]
     if hotel:
         for mode in GLOBAL_MODES:
@@ -515,7 +545,8 @@ def sections(rows, args, world_lines: list[str], elapsed: float, raw: Path) -> l
     setup = [
         f"- Every number is SIMULATED. dataset {args.dataset}; tours {tours}; seeds {args.seeds}; "
         f"{args.particles} particles; start sigma 2 m / 2 m / 2 rad; similarity {args.function}; "
-        f"default preprocessing; {len(rows)} jobs in {elapsed / 60:.1f} min ({args.workers} workers)",
+        f"default preprocessing; {len(rows)} jobs in {elapsed / 60:.1f} min ({args.workers} workers)"
+        + (f"; filter settings for every run: {dict(args.overrides)}" if args.overrides else ""),
         *[f"- {line}" for line in world_lines],
         f"- presets: paper: {load_preset('paper').description}; field: {load_preset('field').description}",
         "- field, clean: calibration offset and stretch 0, fluorescence 0 for every material, "

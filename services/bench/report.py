@@ -156,7 +156,7 @@ def command_from_args(words: Sequence[str], args: object, options: Sequence[str]
     for dest in options:
         value = getattr(args, dest)
         flag = "--" + dest.replace("_", "-")
-        if value is None or value is False:
+        if value is None or value is False or (isinstance(value, list | tuple) and not value):
             continue
         if value is True:
             out.append(flag)

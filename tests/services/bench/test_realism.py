@@ -50,7 +50,7 @@ def test_targets_report_met_missed_and_lost():
 
 
 def test_bad_arguments_name_the_flag(tmp_path):
-    args = argparse.Namespace(tours=[3], seeds=[0], particles=10, workers=1, global_seeds=0,
+    args = argparse.Namespace(tours=[3], seeds=[0], particles=10, workers=1, global_seeds=0, filter=[],
                               duration_s=None, function="modl2", dataset=tmp_path)  # fmt: skip
     with pytest.raises(Exception, match="--tours: no tour 3"):
         realism.check_arguments(args)
