@@ -180,8 +180,15 @@ class MaterialMcl:
                 self._log_likelihood(poses, obs, self.lidar.observation(sweep, motion[1]))
 
     # -- initialisation -------------------------------------------------------------------
-    def initialise_gaussian(self, mean: np.ndarray, sigma: np.ndarray) -> None:
-        """Particles ~ N(mean, diag(sigma^2)); mean (3,) [m, m, rad], sigma (3,)."""
+    def initialise_gaussian(
+        self, mean: np.ndarray, sigma: np.ndarray, odometry: np.ndarray | None = None
+    ) -> None:
+        """Particles ~ N(mean, diag(sigma^2)); mean (3,) [m, m, rad], sigma (3,).
+
+        ``odometry`` (3,): the odometry pose at the instant ``mean`` refers to; the first
+        update then moves the particles by the odometry travelled since (a pose carried to the
+        newest odometry sample, or given while the robot drives). None: from the first update's
+        own odometry (the robot has not moved since ``mean`` was true)."""
         mean = np.asarray(mean, dtype=np.float64)
         sigma = np.asarray(sigma, dtype=np.float64)
         if mean.shape != (3,) or sigma.shape != (3,) or np.any(sigma < 0):
@@ -192,6 +199,11 @@ class MaterialMcl:
         poses = mean + self.rng.standard_normal((n, 3)) * sigma
         poses[:, 2] = wrap_angle(poses[:, 2])
         self._set_particles(poses)
+        if odometry is not None:
+            odometry = np.asarray(odometry, dtype=np.float64)
+            if odometry.shape != (3,) or not np.all(np.isfinite(odometry)):
+                raise ValueError(f"odometry: expected a finite (x, y, yaw), got {odometry}")
+            self._last_odom = odometry.copy()
         self._prior = gaussian_log_prior(mean, np.maximum(sigma, 1e-6))
 
     def initialise_global(self) -> None:

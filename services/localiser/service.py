@@ -287,7 +287,9 @@ class LocaliserService:
             return
         saved, sigma = self._pending_saved
         pose = compose(saved.pose, relative(saved.odom, np.asarray(odom_now)))
-        self.engine.initialise_gaussian(pose, sigma)
+        # The carried pose is the robot's at ``odom_now``: the first update must move the
+        # particles by the odometry after it (the first scan may come seconds later).
+        self.engine.initialise_gaussian(pose, sigma, odometry=np.asarray(odom_now))
         log.info("initial pose: saved %s carried by odometry to %s (sigma %s) from %s",
                  np.round(saved.pose, 3), np.round(pose, 3), np.round(sigma, 3),
                  self.params.state_file)  # fmt: skip
@@ -712,7 +714,11 @@ class LocaliserService:
         sigma = np.sqrt(np.diag(request.covariance))
 
         def apply() -> str:
-            self.engine.initialise_gaussian(pose, sigma)
+            # The pose is where the robot is now: later odometry moves it at the next update.
+            odom_now = self.feeder.newest_pose
+            self.engine.initialise_gaussian(
+                pose, sigma, odometry=None if odom_now is None else np.asarray(odom_now)
+            )
             self._after_reinit()
             return f"reinitialised around {np.round(pose, 3).tolist()}"
 

@@ -253,8 +253,20 @@ def _resume_localiser(sup, watch, pids, restart, figures, run_dir: Path) -> None
     figures["localiser_first_pose_after_kill_s"] = round(after[0][0] - t_kill, 3)
     # A global start would be metres off for many updates; the saved pose is within the
     # filter's error at once (converged_std_m is 0.3 m).
-    assert errors[0] < 0.5 and max(errors[:5]) < 0.5, errors[:5]
+    assert errors[0] < 0.5 and max(errors[:5]) < 0.5, _resume_report(errors, watch, state, sup)
     assert watch.converged(), "the restarted localiser lost the pose"
+
+
+def _resume_report(errors, watch, state: Path, sup) -> str:
+    """What a failed resume check needs: the saved state against the truth at its stamp."""
+    import json
+
+    saved = json.loads(state.read_text())
+    t = np.array(sorted(watch.truth), dtype=np.float64)
+    at = [float(np.interp(saved["stamp_ns"], t[:, 0], t[:, k])) for k in (1, 2)]
+    lines = [line for line in sup.lines[-400:] if "[localiser]" in line or "[odometry]" in line]
+    return (f"errors {errors[:5]}; saved {saved}; truth at the saved stamp {at}; "
+            + "\n".join(lines[-40:]))
 
 
 def _saved_stamp(path: Path) -> int:

@@ -358,3 +358,10 @@ def test_a_pose_saved_after_an_odometry_jump_resumes_in_the_right_place(built, t
     t = h.scenario.odometry.stamps[j]
     tx, ty = (np.interp(t, truth.stamps, truth.poses[:, k]) for k in (0, 1))
     assert math.hypot(pose[0] - tx, pose[1] - ty) < 0.3, (pose, (tx, ty))
+    # The first scan comes 2 s (1 m) later: its update moves the particles by the odometry
+    # since the pose was carried, so the first published pose is still right.
+    h2.next_odom = j + 1
+    first = next(i for i in range(len(h.scenario)) if h.scenario.schedule.stamps[i].min() > t + 2.0)
+    h2.run([first, first + 1], offset=origin)
+    assert h2.counter("updates") >= 1 and h2.bus.poses
+    assert h2.error_m() < 0.3, h2.error_m()
