@@ -108,6 +108,11 @@ def _run(built, router, endpoint, root, tmp_path, **extra):
         stop.set()
         thread.join(20.0)
     assert not thread.is_alive()
+    # The service may still have turned a late odometry sample into a pose after the counters
+    # were read: count what it published once it has stopped, and wait for all of it.
+    counters["poses_between_updates"] = service.counts["poses_between_updates"]
+    counters["updates"] = int(service.engine.counters["updates"])
+    assert wait_for(lambda: len(poses.by_seq()) >= service.counts["pose_seq"], 10.0)
     scan_ns = np.array([scans[i].header.stamp_ns for i in SCANS], dtype=np.int64)
     assert not np.isin(scan_ns, stamps_ns).any()  # the two kinds of pose are told apart
     return poses.by_seq(), stamps_ns, odom.poses, scan_ns, counters
