@@ -241,7 +241,10 @@ def _read(mcap: Path) -> tuple[dict, list[dict]]:
             by_topic[topic].append((log, stamp, msg.header.seq))
         if topic == keys.SIM_TRUTH:
             by_topic["truth_xy"].append((log, stamp, (msg.pose.x, msg.pose.y)))
-        elif topic == keys.LOC_POSE:
+        elif topic == keys.LOC_POSE and msg.from_update:
+            # The filter's updates: the odometry-rate poses between them repeat the last
+            # update's error for a fifth of a second each, so "the last ten poses" would be
+            # one update, not ten.
             by_topic["pose_xy"].append((log, stamp, (msg.pose.x, msg.pose.y)))
         elif topic == keys.LOC_DIAGNOSTICS:
             diagnostics.append({"log": log, **msg.counters})

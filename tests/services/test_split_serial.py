@@ -89,7 +89,9 @@ def test_split_deployment_with_the_serial_driver_converges(tmp_path):
                 bus.subscribe(
                     keys.LOC_POSE,
                     PoseEstimate,
-                    lambda m: poses.append((m.header.stamp_ns * 1e-9, m.pose.x, m.pose.y)),
+                    # The filter's updates only (not the odometry-rate poses between them).
+                    lambda m: m.from_update
+                    and poses.append((m.header.stamp_ns * 1e-9, m.pose.x, m.pose.y)),
                 )
                 robot = Supervisor(path, tmp_path / "robot", host="robot")
                 assert robot.proc.wait(120) == 0, "\n".join(robot.lines[-40:])
