@@ -275,7 +275,7 @@ def load_preset(
     data.setdefault("name", path.stem)
     where = f"{path}: preset"
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_sections(data, overrides)
         where = f"{path} with overrides {sorted(overrides)}: preset"
     return from_mapping(SimPreset, data, where=where)
 
@@ -307,14 +307,15 @@ def _load_merged(path: Path, depth: int) -> dict[str, Any]:
     base_path = _resolve(base, path.parent)
     merged = _load_merged(base_path, depth + 1)
     merged.pop("name", None)
-    return _merge(merged, data)
+    return merge_sections(merged, data)
 
 
-def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+def merge_sections(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``base`` as a preset over its base: nested sections key by key."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_sections(out[key], value)
         else:
             out[key] = value
     return out

@@ -53,6 +53,7 @@ from services.bench.report import (
     median_spread,
     source_commit,
 )
+from services.bench.world import check_run_arguments
 
 TOURS = (0, 1, 2)
 SIGMA = (2.0, 2.0, 2.0)
@@ -124,7 +125,7 @@ OPTIONS = ("dataset", "tours", "seeds", "settings", "configs", "particles", "fun
 def preset_for(setting: Setting) -> Any:
     """The SimPreset of ``setting`` (the field preset's discrepancies off or one put back)."""
     from raspectloc_common.config import to_mapping
-    from raspectloc_common.sim.presets import load_preset
+    from raspectloc_common.sim.presets import load_preset, merge_sections
 
     if not setting.clean:
         return load_preset(setting.preset)
@@ -136,15 +137,8 @@ def preset_for(setting: Setting) -> Any:
         default = dict(instrument["default_optics"], fluorescence=[0.0, 0.0])
         overrides["instrument"].update(materials=materials, default_optics=default)
     if setting.back is not None:
-        overrides = _merge(overrides, _BACK[setting.back])
+        overrides = merge_sections(overrides, _BACK[setting.back])
     return load_preset(setting.preset, overrides)
-
-
-def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 @dataclass(frozen=True)
@@ -247,27 +241,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
-    bad = [t for t in args.tours if t not in TOURS]
-    if bad:
-        raise ConfigError(f"--tours: no tour {bad[0]} (the dataset has 0, 1, 2)")
-    if not args.seeds or any(s < 0 for s in args.seeds):
-        raise ConfigError(f"--seeds: seeds must be >= 0, got {args.seeds}")
-    for name in ("particles", "workers"):
-        if getattr(args, name) < 1:
-            raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    check_run_arguments(args)
     args.overrides = parse_overrides(args.filter)
     if args.global_seeds < 0:
         raise ConfigError(f"--global-seeds: must be >= 0, got {args.global_seeds}")
-    if args.duration_s is not None and not args.duration_s > 0:
-        raise ConfigError(f"--duration-s: must be > 0 [s], got {args.duration_s}")
-    from raspectloc_common.similarity import FUNCTIONS
-
-    if args.function not in FUNCTIONS:
-        raise ConfigError(f"--function: {args.function!r} is not one of {', '.join(FUNCTIONS)}")
-    sdf = Path(args.dataset) / "gazebo" / "BA00_world.sdf"
-    if not (Path(args.dataset) / "groundtruth").is_dir() or not sdf.is_file():
-        raise ConfigError(f"--dataset: {args.dataset} has no groundtruth/ folder or no "
-                          "gazebo/BA00_world.sdf (expected the CVSSP BA00 dataset)")  # fmt: skip
 
 
 def parse_overrides(items: list[str]) -> tuple[tuple[str, Any], ...]:

@@ -267,6 +267,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
+    if args.id_readings < 0:
+        raise ConfigError(f"--id-readings: must be >= 0, got {args.id_readings}")
+    check_run_arguments(args)
+
+
+def check_run_arguments(args: argparse.Namespace) -> None:
+    """The checks every CVSSP tour benchmark shares: tours, seeds, particles, workers,
+    duration, similarity function and the dataset folder (with the Gazebo world)."""
     bad = [t for t in args.tours if t not in TOURS]
     if bad:
         raise ConfigError(f"--tours: no tour {bad[0]} (the dataset has 0, 1, 2)")
@@ -275,8 +283,6 @@ def check_arguments(args: argparse.Namespace) -> None:
     for name in ("particles", "workers"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
-    if args.id_readings < 0:
-        raise ConfigError(f"--id-readings: must be >= 0, got {args.id_readings}")
     if args.duration_s is not None and not args.duration_s > 0:
         raise ConfigError(f"--duration-s: must be > 0 [s], got {args.duration_s}")
     from raspectloc_common.similarity import FUNCTIONS
