@@ -212,6 +212,23 @@ class RawPublisher(_Handle):
         return bool(self._entity.matching_status.matching)
 
 
+@dataclass(frozen=True)
+class ForeignSample:
+    """A sample on a key outside the root, undecoded: key, payload, attachment (None: none)."""
+
+    key: str
+    payload: bytes
+    attachment: bytes | None
+
+
+class ForeignPublisher(_Handle):
+    """Publishes bytes with an optional attachment on an absolute key; see
+    ``Bus.foreign_publisher``."""
+
+    def put(self, data: bytes, attachment: bytes | None = None) -> None:
+        self._entity.put(data, attachment=attachment)
+
+
 class _CountedHandle(_Handle):
     """A handle with thread-safe counters (Zenoh callbacks count, the service reads)."""
 
@@ -573,6 +590,93 @@ class Bus:
             sample = reply.ok if reply.ok is not None else reply.err
             return _reply_value(full, sample, reply.ok is not None, reply_type)
         raise QueryError(f"{full}: no reply (is the service running?)", code="no_reply")
+
+    # ------------------------------------------------------------ keys outside the root
+    # Other systems' key layouts (ROS 2's rmw_zenoh: ``raspectloc_common.ros2``) are absolute,
+    # carry their own payload format and per-sample attachments: bytes in, bytes out.
+
+    @property
+    def zid(self) -> str:
+        """This session's Zenoh id as lowercase hex (as ``zenoh::Id::to_string`` writes it)."""
+        return str(self._session.zid())
+
+    def foreign_publisher(
+        self,
+        key: str,
+        *,
+        reliable: bool = True,
+        block: bool = False,
+        cache_depth: int = 0,
+        heartbeat_s: float | None = None,
+    ) -> ForeignPublisher:
+        """A publisher of bytes on the absolute ``key`` (not under the root).
+
+        ``cache_depth`` > 0: a zenoh-ext advanced publisher that keeps the last samples for late
+        subscribers and announces itself (publisher detection); ``heartbeat_s`` adds sporadic
+        heartbeats for sample-miss detection. Otherwise a plain publisher.
+        """
+        self._usable()
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        reliability = zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT
+        if cache_depth > 0:
+            import zenoh.ext as zext
+
+            miss = None if heartbeat_s is None else zext.MissDetectionConfig(
+                sporadic_heartbeat=heartbeat_s
+            )  # fmt: skip
+            entity = zext.declare_advanced_publisher(
+                self._session, key, congestion_control=congestion, reliability=reliability,
+                cache=zext.CacheConfig(cache_depth), publisher_detection=True,
+                sample_miss_detection=miss,
+            )  # fmt: skip
+        else:
+            entity = self._session.declare_publisher(
+                key, congestion_control=congestion, reliability=reliability
+            )
+        handle = ForeignPublisher(self, entity, key)
+        self._track(handle)
+        return handle
+
+    def subscribe_foreign(
+        self, key: str, callback: Callable[[ForeignSample], None], *, history: bool = False
+    ) -> _Handle:
+        """Call ``callback(ForeignSample)`` (on a Zenoh thread) for every put on the absolute
+        key expression ``key``. ``history``: a zenoh-ext advanced subscriber that also fetches
+        what matching advanced publishers cached (a transient-local subscription). Exceptions
+        from the callback are logged (rate-limited), never raised into Zenoh."""
+        self._usable()
+        errors = _RateLimitedLog(f"subscriber {key}")
+
+        def on_sample(sample: Any) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            attachment = sample.attachment
+            raw = ForeignSample(
+                str(sample.key_expr),
+                sample.payload.to_bytes(),
+                None if attachment is None else attachment.to_bytes(),
+            )
+            _call_safely(callback, errors, raw)
+
+        if history:
+            import zenoh.ext as zext
+
+            entity = zext.declare_advanced_subscriber(
+                self._session, key, on_sample,
+                history=zext.HistoryConfig(detect_late_publishers=True),
+            )  # fmt: skip
+        else:
+            entity = self._session.declare_subscriber(key, on_sample)
+        handle = _Handle(self, entity, key)
+        self._track(handle)
+        return handle
+
+    def foreign_token(self, key: str) -> _Handle:
+        """A liveliness token on the absolute ``key`` (graph entries of other layouts)."""
+        self._usable()
+        handle = _Handle(self, self._session.liveliness().declare_token(key), key)
+        self._track(handle)
+        return handle
 
     # ------------------------------------------------------------ health
 

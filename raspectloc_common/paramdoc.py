@@ -41,6 +41,9 @@ COMPONENTS: tuple[tuple[str, str], ...] = (
     ("raspectloc_common.sim.lidar", "LidarParams"),
     ("raspectloc_common.sim.clutter", "ClutterParams"),
     ("raspectloc_common.world.perturb", "PerturbParams"),
+    ("services.localiser.ros2_io", "LocaliserRos2Params"),
+    ("services.odometry.ros2_source", "Ros2SourceParams"),
+    ("raspectloc_common.ros2", "Ros2Params"),
 )
 
 

@@ -14,6 +14,7 @@ from raspectloc_common.mcl.estimate import ConvergenceParams
 from raspectloc_common.mcl.params import FilterParams
 from raspectloc_common.spectra import PreprocessingParams
 from services.localiser.feeder import OdometryPolicy
+from services.localiser.ros2_io import LocaliserRos2Params
 
 # Large enough that a lock-step run (the sim waits for us) never drops a scan.
 LOCKSTEP_CAPACITY = 100_000
@@ -126,6 +127,9 @@ class LocaliserParams:
     main loop is stuck this long [s]. Idle waits tick it every 20 ms; the longest single step
     is one filter update: 0.58 s median, 0.97 s p99 for 100k particles and 36 bearings
     (benchmarks/reports/2026-12-14-bench-speed.md), so 5 s leaves a 5x margin."""
+    ros2: LocaliserRos2Params = field(default_factory=LocaliserRos2Params)
+    """ROS 2 outputs (/amcl_pose, /tf map->odom, /particle_cloud) and /initialpose, over
+    rmw_zenoh beside our own keys (services/localiser/ros2_io.py); off by default."""
 
     def __post_init__(self) -> None:
         if not self.map:

@@ -112,6 +112,7 @@ from services.localiser.feeder import (
     ns_to_s,
 )
 from services.localiser.params import InitialPoseParams, LocaliserConfig
+from services.localiser.ros2_io import LocaliserRos2
 from services.localiser.state import SavedPose, StateError, load_state, save_state
 
 log = logging.getLogger(__name__)
@@ -186,6 +187,7 @@ class LocaliserService:
         self._pending_saved: tuple[SavedPose, np.ndarray] | None = None
         self._next_diag = self._next_particles = self._next_save = 0.0
         self._watchdog: LoopWatchdog | None = None
+        self._ros2: LocaliserRos2 | None = None
 
     # -- lifecycle ------------------------------------------------------------------------
     def run(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
@@ -222,6 +224,8 @@ class LocaliserService:
         q["set_pose"] = bus.queryable(keys.SRV_LOC_SET_POSE, SetPoseRequest, self._on_set_pose)
         q["global"] = bus.queryable(keys.SRV_LOC_GLOBAL, GlobalLocaliseRequest, self._on_global)
         q["status"] = bus.queryable(keys.SRV_LOC_STATUS, StatusRequest, self._on_status)
+        if self.params.ros2.enabled:
+            self._ros2 = LocaliserRos2(bus, self.params.ros2, self._on_initial_pose)
 
     def on_scan(self, msg: ProbeScan) -> None:
         """Subscriber callback (Zenoh thread): note the arrival, hand the scan to the ring."""
@@ -354,6 +358,7 @@ class LocaliserService:
                 log.debug("odometry at %d ns rejected", odom.header.stamp_ns)
             elif bus is not None:
                 self._publish_between_updates(bus, odom.header.stamp_ns)
+                self._broadcast_transform(odom)
             if self.feeder.rebased:
                 self._rebase_odometry()
             try:
@@ -525,6 +530,8 @@ class LocaliserService:
         self._last = result
         odom = self.engine.last_update_odometry
         self._anchor = None if odom is None else (odom, compose(est.pose, inverse(odom)), stamp_ns)
+        if self._ros2 is not None:
+            self._ros2.publish_pose(msg)  # its /tf goes out with the next odometry sample
         with self._status_lock:
             self._status.update(pose=msg.pose, cov=cov, converged=converged)
         self._maybe_publish_particles(bus, stamp_ns)
@@ -569,6 +576,17 @@ class LocaliserService:
         with self._status_lock:
             self._status.update(pose=msg.pose, cov=cov)
 
+    def _broadcast_transform(self, odom: Odometry) -> None:
+        """ROS 2 /tf map->odom at an accepted odometry sample (``ros2_io``): the last update's
+        correction applied to the feeder's pose, against the source's own pose."""
+        anchor, corrected = self._anchor, self.feeder.newest_pose
+        if self._ros2 is None or anchor is None or corrected is None:
+            return
+        map_pose = compose(anchor[1], np.asarray(corrected, dtype=np.float64))
+        raw = (odom.pose.x, odom.pose.y, odom.pose.yaw)
+        if np.all(np.isfinite(map_pose)):
+            self._ros2.publish_transform(odom.header.stamp_ns, map_pose, raw)
+
     def _maybe_publish_particles(self, bus: Bus, stamp_ns: int) -> None:
         rate = self.params.particles_rate_hz
         now = time.monotonic()
@@ -584,6 +602,8 @@ class LocaliserService:
             weights=(weights / weights.sum()).astype(np.float32),
         )
         bus.publish(keys.LOC_PARTICLES, cloud)
+        if self._ros2 is not None:
+            self._ros2.publish_particles(cloud)
 
     def _periodic(self, bus: Bus) -> None:
         if time.monotonic() >= self._next_diag:
@@ -645,6 +665,7 @@ class LocaliserService:
             "panorama_cells": int(self.engine.cache.cells_filled),
             **self.latency.summary("latency_receipt_to_pose"),
             **self.stamp_latency.summary("latency_stamp_to_pose"),
+            **(self._ros2.counters() if self._ros2 is not None else {}),
         }
         if self._last is not None:
             out["position_std_m"] = float(self._last.estimate.position_std)
@@ -711,8 +732,17 @@ class LocaliserService:
         pose = np.array([request.pose.x, request.pose.y, request.pose.yaw])
         if not self.map.in_bounds(self.map.world_to_cell(pose[None, :2]))[0]:
             return ErrorReply(code=ERR_BAD_REQUEST, message=f"pose {pose[:2]} lies outside the map")
-        sigma = np.sqrt(np.diag(request.covariance))
+        return self._submit(self._reinitialise_at(pose, np.sqrt(np.diag(request.covariance))))
 
+    def _on_initial_pose(self, pose: np.ndarray, sigma: np.ndarray) -> None:
+        """ROS 2 /initialpose (a Zenoh thread): as srv/loc/set_pose, without a reply to wait
+        for (a pose outside the map is logged and ignored)."""
+        if not self.map.in_bounds(self.map.world_to_cell(pose[None, :2]))[0]:
+            log.warning("initial pose %s lies outside the map: ignored", np.round(pose, 3))
+            return
+        self._commands.put(_Command(self._reinitialise_at(pose, sigma)))
+
+    def _reinitialise_at(self, pose: np.ndarray, sigma: np.ndarray) -> Callable[[], str]:
         def apply() -> str:
             # The pose is where the robot is now: later odometry moves it at the next update.
             odom_now = self.feeder.newest_pose
@@ -722,7 +752,7 @@ class LocaliserService:
             self._after_reinit()
             return f"reinitialised around {np.round(pose, 3).tolist()}"
 
-        return self._submit(apply)
+        return apply
 
     def _on_global(self, request: GlobalLocaliseRequest) -> Message:
         def apply() -> str:

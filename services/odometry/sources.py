@@ -2,6 +2,8 @@
 
 - ``sim`` (``services.odometry.sim``): drives a route on the map, publishes noisy odometry,
   the truth and the sim clock, optionally in lock-step with the localiser.
+- ``ros2`` (``services.odometry.ros2_source``): a ROS 2 robot's odometry and, optionally, its
+  lidar scans, received over rmw_zenoh and republished as ours.
 - ``tum``: replays a TUM file as odometry. The poses are published as they are (the odom
   frame is the file's frame, named ``frame`` in the header), stamped with the file's stamps
   [ns], each at wall time ``start + (t - t0) / rate``.
@@ -23,6 +25,7 @@ from raspectloc_common import keys
 from raspectloc_common.bus import Bus
 from raspectloc_common.errors import TrajectoryError
 from raspectloc_common.messages import Header, Odometry, Pose2D
+from services.odometry.ros2_source import Ros2Source, Ros2SourceParams
 from services.odometry.sim import SimSource, SimSourceParams, no_tick, to_ns, wait_ticking
 
 log = logging.getLogger(__name__)
@@ -138,6 +141,10 @@ SOURCES: Mapping[str, SourceSpec] = MappingProxyType(
             SimSourceParams, SimSource, "simulated robot on a route: odometry, truth, clock"
         ),
         "tum": SourceSpec(TumSourceParams, TumSource, "replay a TUM file as odometry"),
+        "ros2": SourceSpec(
+            Ros2SourceParams, Ros2Source,
+            "a ROS 2 robot's nav_msgs/Odometry (and LaserScan) over rmw_zenoh",
+        ),  # fmt: skip
     }
 )
 """Source name -> spec."""
