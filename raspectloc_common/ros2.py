@@ -220,9 +220,9 @@ class Ros2Params:
     """ROS domain (0..232); None: ``ROS_DOMAIN_ID`` from the environment, else 0."""
     distribution: str = "jazzy"
     """Whose message definitions give the type hashes in the keys: jazzy or kilted."""
-    node: str = "raspectloc"
-    """Node name in the ROS graph (one per service: the localiser's and the odometry source's
-    defaults differ)."""
+    node: str = ""
+    """Node name in the ROS graph; empty: the service's own (raspectloc_localiser,
+    raspectloc_odometry)."""
     namespace: str = "/"
     """Node namespace ('/' = none); topic names given as absolute are not prefixed with it."""
     enclave: str = "/"
@@ -237,7 +237,7 @@ class Ros2Params:
             raise ValueError(
                 f"distribution: {self.distribution!r} is not one of {', '.join(DISTRIBUTIONS)}"
             )
-        if not (isinstance(self.node, str) and _NAME.fullmatch(self.node)):
+        if not (isinstance(self.node, str) and (not self.node or _NAME.fullmatch(self.node))):
             raise ValueError(f"node: {self.node!r} is not a ROS node name")
         if self.namespace != "/":
             check_topic(self.namespace, "namespace")
@@ -384,9 +384,9 @@ class Ros2Node:
 
     _nids = itertools.count(1)
 
-    def __init__(self, bus: Bus, params: Ros2Params, name: str | None = None) -> None:
+    def __init__(self, bus: Bus, params: Ros2Params, default_name: str = "raspectloc") -> None:
         self.bus, self.params = bus, params
-        self.name = name or params.node
+        self.name = params.node or default_name
         if not _NAME.fullmatch(self.name):
             raise ConfigError(f"node: {self.name!r} is not a ROS node name")
         self.domain = params.domain

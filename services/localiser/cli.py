@@ -38,6 +38,13 @@ Config file (YAML; unknown keys are errors; relative paths are from the working 
     converged_yaw_std_rad: 0.35 # its circular heading std below this
     pose_rate_hz: 50.0          # poses between updates, up to this rate; 0 = only at updates
     latency_window: 1000
+    ros2:                       # ROS 2 over rmw_zenoh (services/localiser/ros2_io.py); off
+      enabled: false            # true: also a ROS 2 node: /amcl_pose, /tf, /particle_cloud out,
+      graph: {domain_id: null, distribution: jazzy, node: raspectloc_localiser}  # /initialpose in
+      global_frame_id: map      # nav2_amcl's names: frames, tf_broadcast, transform_tolerance
+      odom_frame_id: odom
+      tf_broadcast: true
+      transform_tolerance: 1.0
 """
 
 from __future__ import annotations
@@ -46,7 +53,11 @@ import argparse
 import logging
 import signal
 import threading
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
+
+from raspectloc_common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +67,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", help="key root, overrides bus.root (e.g. rsl/turtle1)")
     parser.add_argument("--connect", help="endpoint to connect to, overrides bus.connect")
     parser.add_argument("--name", default="localiser", help="service name for the health token")
+
+
+def validate_config(section: Mapping[str, Any]) -> None:
+    """Check a deployment's ``localiser`` section early (the supervisor calls this); the
+    ``filter:`` overrides are checked when the service loads its preset."""
+    from raspectloc_common.config import from_mapping
+    from services.localiser.params import LocaliserParams
+
+    if not isinstance(section, Mapping):
+        raise ConfigError(f"localiser: expected a mapping, got {type(section).__name__}")
+    body = {k: v for k, v in section.items() if k != "filter"}
+    # A missing map is reported when the service starts (the supervisor may fill it in from the
+    # scenario); every other key is checked now.
+    body.setdefault("map", "(map)")
+    from_mapping(LocaliserParams, body, "localiser")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -65,7 +65,7 @@ class LocaliserRos2Params:
 
     enabled: bool = False
     """Be a ROS 2 node as well (needs the ros2 extra: rosbags); our own keys are unaffected."""
-    graph: Ros2Params = field(default_factory=lambda: Ros2Params(node="raspectloc_localiser"))
+    graph: Ros2Params = field(default_factory=Ros2Params)
     """Domain (null: ROS_DOMAIN_ID), distribution (type hashes), node name, namespace."""
     global_frame_id: str = "map"
     """The map frame: poses' frame and the transform's parent."""
@@ -104,7 +104,7 @@ class LocaliserRos2:
         on_initial_pose: Callable[[np.ndarray, np.ndarray], None],
     ) -> None:
         self.params = params
-        self.node = Ros2Node(bus, params.graph)
+        self.node = Ros2Node(bus, params.graph, "raspectloc_localiser")
         self.store = self.node.store
         self._tolerance_ns = round(params.transform_tolerance * 1e9)
         self._lock = threading.Lock()

@@ -52,6 +52,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Mapping
+from typing import Any
 
 from raspectloc_common import keys
 from services._service_cli import add_bus_arguments, load_service_config, stop_on_signals
@@ -61,6 +63,13 @@ SECTION = "odometry"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser, SECTION)
+
+
+def validate_config(section: Mapping[str, Any]) -> None:
+    """Check a deployment's ``odometry`` section early (the supervisor calls this)."""
+    from services.odometry.service import parse_section
+
+    parse_section(section, SECTION)
 
 
 def run(args: argparse.Namespace) -> int:

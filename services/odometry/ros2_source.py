@@ -49,7 +49,7 @@ _TICK_S = 0.25
 class Ros2SourceParams:
     """The ``ros2`` source: which topics and frames, and the ROS 2 graph to join."""
 
-    graph: Ros2Params = field(default_factory=lambda: Ros2Params(node="raspectloc_odometry"))
+    graph: Ros2Params = field(default_factory=Ros2Params)
     """Domain (null: ROS_DOMAIN_ID), distribution (type hashes), node name, namespace."""
     odom_topic: str = "/odom"
     """nav_msgs/msg/Odometry topic (a name without '/' is under graph.namespace)."""
@@ -106,7 +106,7 @@ class Ros2Source:
         """Join the ROS 2 graph and subscribe (before the health token)."""
         p = self.params
         self._bus = bus
-        self.node = Ros2Node(bus, p.graph)
+        self.node = Ros2Node(bus, p.graph, "raspectloc_odometry")
         qos = QOS_SENSOR if p.odom_best_effort else QOS_DEFAULT
         self.node.subscription(p.odom_topic, "nav_msgs/msg/Odometry", self._on_odometry, qos)
         if p.scan_topic:

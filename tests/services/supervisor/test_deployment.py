@@ -224,7 +224,7 @@ def test_hosts_assign_each_service_once(tmp_path: Path) -> None:
         load_deployment(write(tmp_path, twice, "t.yaml"))
 
 
-@pytest.mark.parametrize("name", ["sim.yaml", "split.yaml", "replay.yaml"])
+@pytest.mark.parametrize("name", ["sim.yaml", "split.yaml", "replay.yaml", "ros2.yaml"])
 def test_shipped_deployments_validate(
     name: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
@@ -233,7 +233,8 @@ def test_shipped_deployments_validate(
     monkeypatch.chdir(tmp_path)
     dep = load_deployment(REPO / "deploy" / name)
     assert dep.workdir == tmp_path
-    assert sum(s.exit_with for s in dep.services.values()) == 1
+    # A robot's deployment runs until stopped; the simulated ones end with their tour.
+    assert sum(s.exit_with for s in dep.services.values()) == (0 if name == "ros2.yaml" else 1)
     for spec in dep.services.values():
         if "map" in spec.config:
             assert Path(spec.config["map"]) == REPO / "maps" / "hotel"
