@@ -16,10 +16,10 @@ the initial-pose offset key 3, the filter key 4.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from raspectloc_common.sim.presets import SimPreset
 from raspectloc_common.sim.scenario import Scenario
 from raspectloc_common.spectra import PreprocessingParams, Preprocessor
 from raspectloc_common.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from raspectloc_common.recording import DecodedMessage
 
 _INIT_STREAM, _FILTER_STREAM = 3, 4
 _MOTION_KEYS = ("alpha1", "alpha2", "alpha3", "alpha4")
@@ -289,17 +292,18 @@ def run_recording(
 ) -> RunResult:
     """Run the filter over a recording's ``odom``, ``probe/scan`` and ``lidar/scan`` messages.
 
+    ``path``: an MCAP recording, or a rosbag2 bag folder (``rosbag2.read_rosbag2``: topics by
+    type, the lidar with ``params.lidar_mount``), read into the same message stream.
     Scored against the recording's ``sim/truth`` when it has one. The filter starts from
     ``start_pose`` (3,) with ``init.sigma``, else from the truth's first pose plus a seeded
     offset (as ``run_scenario``), else globally. Scans are fed like the localiser service
     feeds them: odometry up to each scan's last reading plus one sample, then the scan.
     """
     from raspectloc_common import keys
-    from raspectloc_common.recording import iter_messages
 
     odom_t, odom_p, truth_t, truth_p, scans, lidar = [], [], [], [], [], []
     topics = (keys.ODOM, keys.PROBE_SCAN, keys.SIM_TRUTH, keys.LIDAR_SCAN)
-    for item in iter_messages(path, keys=topics):
+    for item in recorded_messages(path, topics, params.lidar_mount):
         msg = item.message
         if item.topic == keys.ODOM:
             odom_t.append(msg.header.stamp_ns / 1e9)
@@ -379,6 +383,20 @@ def run_recording(
             report["metrics"] = _metrics(truth, scored)
             report["final_error_m"] = float(errors[inside][-1])
     return RunResult(estimate, report, errors)
+
+
+def recorded_messages(
+    path: str | Path, topics: tuple[str, ...], lidar_mount: tuple[float, float, float]
+) -> Iterator[DecodedMessage]:
+    """The decoded ``topics`` of an MCAP recording, or of a rosbag2 bag (any folder is taken
+    for one, so a folder that is not a bag says so rather than "cannot open")."""
+    if Path(path).is_dir():
+        from raspectloc_common.rosbag2 import read_rosbag2
+
+        return read_rosbag2(path, topics, lidar_mount=lidar_mount)
+    from raspectloc_common.recording import iter_messages
+
+    return iter_messages(path, keys=topics)
 
 
 def _increasing(stamps: np.ndarray, poses: np.ndarray, what: str) -> Trajectory:

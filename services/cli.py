@@ -65,6 +65,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recorder": ("services.recorder.cli", "the recorder service (--config FILE --name NAME)"),
     "replay": ("services.replay.cli", "republish an MCAP recording with its original timing"),
     "info": ("services.tools.info_cli", "summarise, check and recover MCAP recordings"),
+    "export": (
+        "services.tools.export_cli",
+        "export a recording to other formats (rosbag2 for ROS 2 tools)",
+    ),
     "localiser": ("services.localiser.cli", "run the localiser service (the filter behind Zenoh)"),
     "viewer": ("services.viewer.cli", "log the localiser's bus traffic to rerun (.rrd or live)"),
 }
@@ -73,7 +77,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 EXTRAS: dict[str, str] = {
     "scipy": "all", "pybaselines": "all", "numba": "all", "mcap": "all",
     "zstandard": "all", "rerun": "all", "rich": "all", "serial": "probe",
-    "matplotlib": "bench", "cryptography": "secure", "evo": "dev",
+    "matplotlib": "bench", "cryptography": "secure", "evo": "dev", "rosbags": "all",
 }  # fmt: skip
 """Import name of an optional dependency -> the extra of pyproject.toml that installs it
 (a test checks this against pyproject.toml)."""

@@ -15,6 +15,9 @@ With ``ros2.enabled`` the localiser is also a ROS 2 node (``raspectloc_common.ro
   must publish odometry while it stands still (they do) or the transform ages out;
 - publishes the particles on ``particle_cloud_topic`` (``geometry_msgs/msg/PoseArray``, best
   effort) whenever it publishes them on our keys (``particles_rate_hz``);
+- republishes every probe scan it receives on ``raman_scan_topic`` (``/raman_scan``,
+  ``raspectloc_msgs/msg/RamanScan``, best effort), so ``ros2 bag record`` on the robot captures
+  what ``raspectloc localise --recording BAG`` needs (with /odom and /scan);
 - takes ``initial_pose_topic`` (``/initialpose``, RViz's "2D Pose Estimate") like
   ``srv/loc/set_pose``: a gaussian around the pose with the message's x, y and yaw variances
   (a message in another frame than ``global_frame_id`` is counted and ignored).
@@ -37,7 +40,7 @@ import numpy as np
 
 from raspectloc_common.bus import Bus
 from raspectloc_common.geometry import compose, inverse
-from raspectloc_common.messages import ParticleCloud, PoseEstimate
+from raspectloc_common.messages import ParticleCloud, PoseEstimate, ProbeScan
 from raspectloc_common.ros2 import (
     QOS_DEFAULT,
     QOS_LATCHED,
@@ -47,10 +50,12 @@ from raspectloc_common.ros2 import (
     Ros2Params,
 )
 from raspectloc_common.rosmsgs import (
+    RAMAN_SCAN,
     RosMessageError,
     particles_to_ros,
     pose_from_ros,
     pose_to_ros,
+    scan_to_ros,
     transform_to_ros,
 )
 
@@ -83,6 +88,8 @@ class LocaliserRos2Params:
     """Where the particles go (empty: not published)."""
     initial_pose_topic: str = "/initialpose"
     """Where a pose to restart from comes from (empty: not subscribed)."""
+    raman_scan_topic: str = "/raman_scan"
+    """Where the probe's scans are republished as raspectloc_msgs/msg/RamanScan (empty: not)."""
 
     def __post_init__(self) -> None:
         for name in ("global_frame_id", "odom_frame_id", "base_frame_id", "pose_topic"):
@@ -122,6 +129,11 @@ class LocaliserRos2:
             if params.particle_cloud_topic
             else None
         )
+        self._scans = (
+            self.node.publisher(params.raman_scan_topic, RAMAN_SCAN, QOS_SENSOR)
+            if params.raman_scan_topic
+            else None
+        )
         if params.initial_pose_topic:
             self.node.subscription(params.initial_pose_topic, POSE_TYPE, self._initial_pose,
                                    QOS_DEFAULT)  # fmt: skip
@@ -146,6 +158,10 @@ class LocaliserRos2:
             self._particles.publish(
                 particles_to_ros(self.store, cloud, self.params.global_frame_id)
             )
+
+    def publish_scan(self, scan: ProbeScan) -> None:
+        if self._scans is not None:
+            self._scans.publish(scan_to_ros(self.store, scan))
 
     def counters(self) -> dict[str, int]:
         with self._lock:

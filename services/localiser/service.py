@@ -231,6 +231,8 @@ class LocaliserService:
         """Subscriber callback (Zenoh thread): note the arrival, hand the scan to the ring."""
         self.scan_gaps.note()
         self._scans.push(msg)
+        if self._ros2 is not None:
+            self._ros2.publish_scan(msg)
 
     def on_lidar(self, msg: LidarScan) -> None:
         """Subscriber callback (Zenoh thread): hand the lidar scan to its ring."""

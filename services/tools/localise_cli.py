@@ -10,7 +10,11 @@ whose accuracy says little about a real robot (reports label it `world_is_map: t
 
 With --recording IN.mcap: runs the same engine over the recording's odom and probe/scan
 messages (scored against its sim/truth when it has one; start with --init-pose, --init-sigma
-around the recorded truth, or --init global).
+around the recorded truth, or --init global). --recording BAGDIR reads a rosbag2 folder
+instead (`raspectloc export rosbag2`, or a bag from ROS 2 tools): topics are chosen by type
+(nav_msgs/Odometry, raspectloc_msgs/RamanScan, sensor_msgs/LaserScan with the filter's
+lidar_mount; geometry_msgs/PoseStamped on /sim/truth for scoring), frames as the messages name
+them. --map is needed for a bag too: its /map occupancy grid carries no materials.
 
 Example (the paper's setting, materials only):
   raspectloc localise --map maps/cvssp --truth tour0.tum --preset paper --seed 0 \\
@@ -39,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from raspectloc_common.sim.presets import preset_names
 
     parser.add_argument(
-        "--map", required=True, type=Path, help="material map folder: what the filter believes"
-    )
+        "--map", type=Path,
+        help="material map folder: what the filter believes (required, also with a rosbag2 bag)",
+    )  # fmt: skip
     parser.add_argument(
         "--world", type=Path,
         help="with --truth: the world folder the simulator casts rays in (raspectloc world "
@@ -51,8 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--truth", type=Path, help="ground-truth trajectory (TUM) to simulate along"
     )
     source.add_argument(
-        "--recording", type=Path, help="an MCAP recording (raspectloc record) to run over"
-    )
+        "--recording", type=Path,
+        help="an MCAP recording (raspectloc record) or a rosbag2 folder to run over",
+    )  # fmt: skip
     parser.add_argument(
         "--init-pose", nargs=3, type=float, metavar=("X", "Y", "YAW"),
         help="with --recording: start here [m m rad] with --init-sigma (default: the recorded truth's first pose)",
@@ -129,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--particles: must be a positive count, got {args.particles}")
     if args.seed < 0:
         raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
+    _check_map_given(args)
     grid_map = MaterialMap.load(args.map)
     if args.recording is not None:
         if args.world is not None:
@@ -165,6 +172,18 @@ def run(args: argparse.Namespace) -> int:
         args.report.write_text(json.dumps(result.report, indent=2, default=float) + "\n")
     _print_summary(result.report)
     return 0
+
+
+def _check_map_given(args: argparse.Namespace) -> None:
+    """--map is required; said in so many words for a bag, whose /map looks like a map."""
+    if args.map is not None:
+        return
+    if args.recording is not None and args.recording.is_dir():
+        raise ConfigError(
+            f"--map: required with the rosbag2 bag {args.recording} (its /map occupancy grid "
+            "carries no materials): give the material map folder, e.g. --map maps/hotel"
+        )
+    raise ConfigError("--map: required (the material map folder the filter believes)")
 
 
 def _run_recording(args: argparse.Namespace, grid_map: MaterialMap) -> int:

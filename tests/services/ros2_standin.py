@@ -85,7 +85,8 @@ class StandInNode:
         self.domain = domain
         self.zid = str(self.session.zid())
         self.lock = threading.Lock()
-        self.received: dict[str, list[Received]] = {"/amcl_pose": [], "/tf": [], "/particle_cloud": []}
+        self.received: dict[str, list[Received]] = {
+            "/amcl_pose": [], "/tf": [], "/particle_cloud": [], "/raman_scan": []}  # fmt: skip
         self.tokens: list[str] = []
         self._seq: dict[str, int] = {}
         self._entities = []

@@ -205,6 +205,20 @@ def test_a_ros2_fed_localiser_matches_the_offline_engine_and_speaks_rmw_zenoh(
         assert diff.min(axis=1).max() < 1e-9  # every transform is an update's correction
         checked = int((diff.min(axis=0) < 1e-9).sum())
         assert cloud, "no /particle_cloud"
+        # The probe's scans, republished for `ros2 bag record`: our own type, decodable with
+        # the definition alone (registered here from the text, as a bag reader would).
+        # (Best effort, as sensor data: a burst may lose some on a loaded machine.)
+        with node.lock:
+            raman = list(node.received["/raman_scan"])
+        assert raman and collector.counter("ros2_raman_scan_sent") == len(built)
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        from raspectloc_common.rosmsgs import RAMAN_SCAN, RAMAN_SCAN_MSG
+
+        reader = get_typestore(Stores.ROS2_JAZZY)
+        reader.register(get_types_from_msg(RAMAN_SCAN_MSG, RAMAN_SCAN))
+        first = reader.deserialize_cdr(raman[0].payload, RAMAN_SCAN)
+        np.testing.assert_array_equal(first.stamps_ns, _scan_message(built, 0).stamps_ns)
 
         # Graph: our node and endpoint tokens parse as rmw_zenoh's.
         with node.lock:
@@ -214,7 +228,7 @@ def test_a_ros2_fed_localiser_matches_the_offline_engine_and_speaks_rmw_zenoh(
             "raspectloc_localiser", "raspectloc_odometry"}  # fmt: skip
         pubs = {t["topic"]: t for t in ours if t["entity"] == "MP"}
         subs = {t["topic"]: t for t in ours if t["entity"] == "MS"}
-        assert set(pubs) == {"/amcl_pose", "/tf", "/particle_cloud"}
+        assert set(pubs) == {"/amcl_pose", "/tf", "/particle_cloud", "/raman_scan"}
         assert set(subs) == {"/odom", "/initialpose"}
         assert pubs["/amcl_pose"]["qos"] == ":1:,1:,:,:,,"  # transient local, depth 1
         assert pubs["/amcl_pose"]["hash"] == ros.STORE.hash_rihs01(typename)
