@@ -124,3 +124,71 @@ def test_the_service_uses_lidar_scans_and_counts_rejections(
         stop.set()
         thread.join(10.0)
     assert not thread.is_alive()
+
+
+def test_ros2_laser_scans_feed_the_range_model_through_the_relay(
+    scenario, router, endpoint, root, tmp_path
+):
+    """Combined mode on a ROS 2 lidar: nav_msgs/Odometry and sensor_msgs/LaserScan from a
+    stand-in ROS 2 node, relayed by the ros2 odometry source (with the lidar's mount), used by
+    the localiser at every update."""
+    pytest.importorskip("rosbags")
+    from services.odometry.ros2_source import Ros2Source, Ros2SourceParams
+    from tests.services import ros2_standin as ros
+    from tests.services.localiser.test_ros2 import _run_source, _Running
+
+    built, preset_path = scenario
+    body = {
+        "map": str(HOTEL), "preset": str(preset_path), "seed": 3,
+        "filter": {"particles": 200, "eps_range": 0.5, "eps_material": 0.5,
+                   "range_source": "lidar"},
+        "initial": {"mode": "gaussian", "pose": [2.0, 7.5, 0.0], "sigma": [0.2, 0.2, 0.1]},
+        "lockstep": True, "odometry_timeout_s": 5.0, "particles_rate_hz": 0.0,
+    }  # fmt: skip
+    cfg = write_config(tmp_path / "loc.yaml", endpoint, root, "localiser", body)
+    service = LocaliserService(load_config(cfg))
+    node = ros.StandInNode(endpoint)
+    running = _Running()
+    try:
+        ready = threading.Event()
+        running.start(lambda ready, stop: service.run(stop, ready.set), ready)
+        assert ready.wait(30.0) and router.wait_alive("localiser", 30.0)
+        source = Ros2Source(Ros2SourceParams(scan_topic="/scan", scan_frame_id="laser",
+                                             lidar_mount=MOUNT))  # fmt: skip
+        up = threading.Event()
+        running.start(_run_source, source, endpoint, root, up)
+        assert up.wait(10.0)
+        assert wait_for(lambda: any("%scan/" in t and "/MS/" in t for t in node.tokens), 5.0)
+        lidar = built.preset.lidar
+        odom, lidar_t = built.odometry, built.lidar_stamps
+        j = k = 0
+        for i in range(len(built)):
+            t_end = built.schedule.stamps[i].max()
+            while j < len(odom) and odom.stamps[j] <= t_end + 0.05:
+                node.publish("/odom", "nav_msgs/msg/Odometry",
+                             ros.odometry(s_to_ns(odom.stamps[j]), *map(float, odom.poses[j])))
+                j += 1
+            while k < len(lidar_t) and lidar_t[k] <= t_end:
+                r = built.lidar_scan(k)
+                scan = ros.T["sensor_msgs/msg/LaserScan"](
+                    header=ros.header(s_to_ns(r.stamp), "laser"),
+                    angle_min=float(r.angles[0]), angle_max=float(r.angles[-1]),
+                    angle_increment=float(r.angles[1] - r.angles[0]), time_increment=0.0,
+                    scan_time=0.1, range_min=lidar.range_min_m, range_max=lidar.max_range_m,
+                    ranges=np.where(np.isnan(r.ranges), np.inf, r.ranges).astype(np.float32),
+                    intensities=np.zeros(0, np.float32),
+                )  # fmt: skip
+                node.publish("/scan", "sensor_msgs/msg/LaserScan", scan)
+                k += 1
+            router.publish(keys.PROBE_SCAN, _scan_message(built, i), block=True)
+        assert wait_for(lambda: service.counts["scans_processed"] == len(built), 30.0)
+        c = service._diagnostic_counters()
+        assert source.counters()["scan_published"] == k
+        assert c["lidar_accepted"] == k and c["lidar_mount_mismatch"] == 0
+        assert c["updates"] > 5 and c["lidar_scans_used"] == c["updates"]
+        pose = service._last.estimate.pose
+        truth = built.truth.interpolate(np.array([service._last.stamp])).poses[0]
+        assert np.hypot(*(pose[:2] - truth[:2])) < 0.2
+    finally:
+        running.stop()
+        node.close()
