@@ -189,6 +189,7 @@ _BODIES: dict[type, dict[str, Kind]] = {
         "laser_power_mw": FLOAT,
         "probe_id": STR,
         "valid": optional(array(("|b1",), 1)),
+        "temperature_c": optional(array(("<f8",), 1)),
     },
     m.LidarScan: {
         "angles": array(("<f8",), 1),
@@ -244,7 +245,7 @@ _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
 # written still decodes; the schema version stays). Every other field must be present. The
 # encoder leaves an added field out while it holds its default.
 _ADDED: dict[type, dict[str, Any]] = {
-    m.ProbeScan: {"valid": None},
+    m.ProbeScan: {"valid": None, "temperature_c": None},
     m.ProbeConfigRequest: {"arm_laser": False, "arm_token": ""},
     m.ProbeConfigReply: {"laser_on": None},
     m.PoseEstimate: {"from_update": True},

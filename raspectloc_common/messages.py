@@ -253,6 +253,9 @@ class ProbeScan(Message):
     valid : ndarray bool, shape (R,), or None (added in 0.2; older payloads decode as None):
         False for a reading the driver flags as bad (a saturated pixel, a fault during its
         integration); the localiser takes no material evidence from it. None: all valid.
+    temperature_c : ndarray float64, shape (R,), or None (added in 0.2; older payloads decode
+        as None): the detector's temperature during each reading [degC], NaN where the
+        instrument did not report one. None: no instrument temperature (simulated probes).
     """
 
     header: Header = field(default_factory=Header)
@@ -266,6 +269,7 @@ class ProbeScan(Message):
     laser_power_mw: float
     probe_id: str = ""
     valid: np.ndarray | None = None
+    temperature_c: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -291,6 +295,11 @@ class ProbeScan(Message):
         if self.valid is not None:
             out["valid"] = _array("valid", self.valid, "b", np.bool_, 1)
             names.append("valid")
+        if self.temperature_c is not None:
+            out["temperature_c"] = _array("temperature_c", self.temperature_c, "iuf", np.float64, 1)
+            if np.any(np.isinf(out["temperature_c"])):
+                raise ValueError("temperature_c: expected finite values or NaN (not reported)")
+            names.append("temperature_c")
         r = out["stamps_ns"].shape[0]
         for name in names:
             if out[name].shape[0] != r:

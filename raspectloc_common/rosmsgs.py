@@ -66,6 +66,7 @@ float64[] axis                    # Raman shift of each bin [cm^-1], strictly in
 float64[] spectra                 # raw counts, N x K row-major
 bool[] has_spectrum               # false: that reading has no spectrum (its row is zeros)
 bool[] valid                      # empty: all valid; else false = flagged bad by the driver
+float64[] temperature_c           # empty: none; else the detector's [degC] per reading, NaN = n/a
 float64 integration_time_s        # [s]
 float64 laser_power_mw            # [mW]
 string probe_id                   # which probe
@@ -231,6 +232,7 @@ def scan_from_ros(msg: Any) -> ProbeScan:
             f"{RAMAN_SCAN}: spectra holds {spectra.size} values, expected {n} x {axis.size}"
         )
     valid = np.asarray(msg.valid, dtype=bool)
+    temperature = np.asarray(msg.temperature_c, dtype=np.float64)
     try:
         return ProbeScan(
             header=Header(stamp_ns=stamp_of(msg.header), frame=msg.header.frame_id),
@@ -244,6 +246,7 @@ def scan_from_ros(msg: Any) -> ProbeScan:
             laser_power_mw=float(msg.laser_power_mw),
             probe_id=msg.probe_id,
             valid=valid if valid.size else None,
+            temperature_c=temperature if temperature.size else None,
         )
     except (TypeError, ValueError) as err:
         raise RosMessageError(f"{RAMAN_SCAN}: {err}") from err
@@ -323,6 +326,7 @@ def scan_to_ros(store: Any, msg: ProbeScan) -> Any:
         spectra=np.asarray(msg.spectra, dtype=np.float64).reshape(-1),
         has_spectrum=np.asarray(msg.has_spectrum, dtype=bool),
         valid=np.zeros(0, dtype=bool) if msg.valid is None else np.asarray(msg.valid, bool),
+        temperature_c=np.zeros(0) if msg.temperature_c is None else np.asarray(msg.temperature_c),
         integration_time_s=float(msg.integration_time_s),
         laser_power_mw=float(msg.laser_power_mw),
         probe_id=msg.probe_id,

@@ -62,16 +62,45 @@ import argparse
 import logging
 
 from raspectloc_common import keys
+from raspectloc_common.errors import ConfigError
 from services._service_cli import add_bus_arguments, load_service_config, stop_on_signals
 
 SECTION = "probe"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_bus_arguments(parser, SECTION)
+    parser.add_argument(
+        "action", nargs="?", choices=("list", "check"),
+        help="list: USB spectrometers found (wasatch, seabreeze); check: open one, read a dark "
+        "(and with --lit a lit) reading and report it. Without: run the probe service (--config)",
+    )  # fmt: skip
+    add_bus_arguments(parser, SECTION, config_required=False)
+    tools = parser.add_argument_group("list / check")
+    tools.add_argument("--driver", help="check: wasatch or seabreeze")
+    tools.add_argument("--serial", default="", help="check: the instrument's serial number "
+                       "(default: the only one found)")  # fmt: skip
+    tools.add_argument("--laser-nm", type=float, help="check: excitation wavelength [nm] "
+                       "(default: the instrument's own, Wasatch; required for Ocean)")  # fmt: skip
+    tools.add_argument("--integration-s", type=float, default=0.1,
+                       help="check: integration time [s] (default 0.1)")  # fmt: skip
+    tools.add_argument("--lit", action="store_true", help="check: also take one reading with the "
+                       "laser on, if the instrument has one and the interlock allows it")  # fmt: skip
+    tools.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.action is not None:
+        from services.probe import device_tools
+
+        if args.action == "list":
+            return device_tools.print_list(args.json)
+        if not args.driver:
+            raise ConfigError("probe check: --driver is required (wasatch or seabreeze)")
+        return device_tools.print_check(args.driver, args.serial, args.laser_nm, args.lit,
+                                        args.json, args.integration_s)  # fmt: skip
+    if args.config is None:
+        raise ConfigError("probe: --config FILE is required to run the service "
+                          "(or: probe list / probe check --driver NAME)")  # fmt: skip
     stop = stop_on_signals()
     from services.probe.service import main, parse_section
 

@@ -9,7 +9,8 @@ per-reading mode) as ``ScanChunk``s of ``ProbeScan``s, like the ``sim`` driver's
 
 Spectra: the head reports pixel counts and a calibration polynomial lambda(p) [nm]; the Raman
 shift of pixel p is ``1e7 / excitation_nm - 1e7 / lambda(p)`` [cm^-1], and the counts are
-linearly resampled onto the configured axis (the map's) when one is given.
+linearly resampled onto the configured axis (the map's) when one is given, by the project's one
+resampler (``spectra.resample``, bins beyond the instrument's range read 0, as in the localiser).
 
 Time: reading stamps are host time [ns] (``clock``, default ``time.time_ns``). Each
 GET_STATUS round trip (host send t0, host receive t1, device time d) gives an offset sample
@@ -47,7 +48,7 @@ import numpy as np
 
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import Header, ProbeScan
-from raspectloc_common.spectra import SpectralAxis
+from raspectloc_common.spectra import SpectralAxis, resample
 from services.probe import serial_protocol as sp
 from services.probe.driver_api import DriverContext, ProbeSettings, ScanChunk
 
@@ -612,6 +613,7 @@ class SerialProbeDriver:
         if np.any(np.diff(shift[order]) <= 0):
             raise DriverError(f"{self.probe_id}: calibration gives a non-monotonic Raman shift")
         self._order, self._native = order, shift[order]
+        self._native_axis = SpectralAxis(self._native)
         target = self._target or SpectralAxis(self._native)
         tol = float(np.max(np.diff(self._native)))
         if target.min < self._native[0] - tol or target.max > self._native[-1] + tol:
@@ -634,7 +636,7 @@ class SerialProbeDriver:
     def _reading(self, s: sp.Spectrum) -> tuple:
         assert self._axis is not None
         counts = s.pixels.astype(np.float64)[self._order]
-        spectrum = np.interp(self._axis.wavenumbers, self._native, counts)
+        spectrum = resample(counts, self._native_axis, self._axis, fill=0.0)
         lit = bool(s.laser & sp.LaserBits.EMITTING) and s.laser_power_mw > 0
         self.counters["readings"] += 1
         return (self.clock.to_host_ns(s.device_time_us), float(s.bearing_rad), spectrum, lit,

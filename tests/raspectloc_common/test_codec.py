@@ -561,3 +561,16 @@ def test_probe_scan_validity_flags_round_trip_and_older_scans_have_none():
     assert codec.decode_as(m.ProbeScan, _pack(wire)).valid is None
     with pytest.raises(ValueError, match="valid: expected 2 readings"):
         _scan(valid=[True])
+
+
+def test_probe_scan_detector_temperatures_round_trip_and_older_scans_have_none():
+    warm = _scan(temperature_c=[-9.5, np.nan])
+    out = codec.decode_as(m.ProbeScan, codec.encode(warm))
+    np.testing.assert_array_equal(out.temperature_c, [-9.5, np.nan])
+    wire = _wire(_scan())
+    assert "temperature_c" not in wire["body"]  # as 0.1.0 wrote it
+    assert codec.decode_as(m.ProbeScan, _pack(wire)).temperature_c is None
+    with pytest.raises(ValueError, match="temperature_c: expected 2 readings"):
+        _scan(temperature_c=[1.0])
+    with pytest.raises(ValueError, match="temperature_c: expected finite values or NaN"):
+        _scan(temperature_c=[1.0, np.inf])
