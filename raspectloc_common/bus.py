@@ -678,6 +678,16 @@ class Bus:
         self._track(handle)
         return handle
 
+    def linked(self) -> bool:
+        """Whether this session reaches the network now: a client is linked while it has a
+        router; peers and routers count as linked (they serve others themselves)."""
+        if self.config.mode != "client":
+            return True
+        try:
+            return any(True for _ in self._session.info.routers_zid())
+        except Exception:  # a closing session
+            return False
+
     # ------------------------------------------------------------ health
 
     def liveliness_token(self, service: str) -> _Handle:

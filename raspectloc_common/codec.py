@@ -233,6 +233,7 @@ _BODIES: dict[type, dict[str, Kind]] = {
         "integration_time_s": FLOAT,
         "laser_power_mw": FLOAT,
         "laser_on": optional(BOOL),
+        "interlock_closed": optional(BOOL),
     },
     m.Ack: {"message": STR},
     m.ReplayControlRequest: {"command": STR, "count": INT},
@@ -247,7 +248,7 @@ _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
 _ADDED: dict[type, dict[str, Any]] = {
     m.ProbeScan: {"valid": None, "temperature_c": None},
     m.ProbeConfigRequest: {"arm_laser": False, "arm_token": ""},
-    m.ProbeConfigReply: {"laser_on": None},
+    m.ProbeConfigReply: {"laser_on": None, "interlock_closed": None},
     m.PoseEstimate: {"from_update": True},
 }
 

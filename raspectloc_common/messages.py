@@ -599,13 +599,16 @@ class ProbeConfigRequest(Message):
 @_message(version=1, max_bytes=64 * KiB)
 class ProbeConfigReply(Message):
     """The probe's settings after a ProbeConfigRequest was applied; laser_on (added in 0.2):
-    whether the laser is emitting, None when the driver cannot tell."""
+    whether the laser is emitting, None when the driver cannot tell; interlock_closed (added in
+    0.2): whether the laser's interlock allows it to fire, None when there is no interlock signal
+    (or the driver cannot tell)."""
 
     header: Header = field(default_factory=Header)
     probe_id: str
     integration_time_s: float
     laser_power_mw: float
     laser_on: bool | None = None
+    interlock_closed: bool | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -618,6 +621,8 @@ class ProbeConfigReply(Message):
         _set(self, "laser_power_mw", _float("laser_power_mw", self.laser_power_mw, 0.0))
         if self.laser_on is not None:
             _set(self, "laser_on", _bool("laser_on", self.laser_on))
+        if self.interlock_closed is not None:
+            _set(self, "interlock_closed", _bool("interlock_closed", self.interlock_closed))
 
 
 @_message(version=1, max_bytes=64 * KiB)

@@ -6,6 +6,7 @@ import hmac
 import logging
 import math
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,6 +30,8 @@ from services._service_cli import parse_backend_section
 from services.probe.drivers import DRIVERS, DriverContext, ProbeDriver, ScanChunk, SimClock
 
 log = logging.getLogger(__name__)
+
+_LINK_CHECK_S = 0.5  # how often the loop checks that the session still has its router
 
 _POLL_S = 0.1  # longest wait before the loop looks at the stop flag again
 
@@ -106,11 +109,13 @@ def config_handler(driver: ProbeDriver, arm_token: str | None = None):
                 log.warning("laser arm request refused by %s: %s", driver.probe_id, err)
                 return ErrorReply(code=ERR_REFUSED, message=f"laser not armed: {err}")
         laser_on = getattr(driver, "laser_emitting", None)
+        interlock = getattr(driver, "interlock", None)
         return ProbeConfigReply(
             probe_id=driver.probe_id,
             integration_time_s=settings.integration_time_s,
             laser_power_mw=settings.laser_power_mw,
             laser_on=None if laser_on is None else bool(laser_on),
+            interlock_closed=None if interlock is None else bool(interlock),
         )
 
     return handle
@@ -189,6 +194,23 @@ def _declare(
     return handles
 
 
+def _watch_link(bus: Bus, driver: ProbeDriver, was_linked: bool) -> bool:
+    """The laser goes off when the session loses its router (nobody can see or stop what the
+    probe does); it stays off when the link returns, until armed again."""
+    linked = bus.linked()
+    if was_linked and not linked:
+        log.warning("bus session lost its router: laser off until armed again")
+        disarm = getattr(driver, "disarm_laser", None)
+        if callable(disarm):
+            try:
+                disarm()
+            except DriverError as err:
+                log.error("laser off after the lost session: %s", err)
+    elif linked and not was_linked:
+        log.info("bus session linked again (the laser stays off until armed)")
+    return linked
+
+
 class _Health:
     """The service's health token, declared while the instrument is up and withdrawn while it
     is down (unplugged, stalled), so the supervisor and the localiser see the outage; also
@@ -221,8 +243,12 @@ def _loop(
     per_reading = params.publish == "per_reading"
     said_done = False
     published = 0
+    next_link_check, linked = 0.0, True
     while not stop.is_set():
         health.update(driver.up)
+        if time.monotonic() >= next_link_check:
+            next_link_check = time.monotonic() + _LINK_CHECK_S
+            linked = _watch_link(bus, driver, linked)
         chunk = driver.read(_POLL_S)
         if chunk is None:
             if driver.finished and not said_done:

@@ -26,8 +26,9 @@ any change of integration time, and when the detector temperature has moved by m
 saturated) and the detector's temperature (``temperature_c``).
 
 Laser safety. Off at connect (confirmed), after every fault, before every dark frame, on
-``disarm_laser`` or a power of 0, and at ``close`` (the service's SIGINT / SIGTERM path and the
-end of its bus session); on only in ``arm_laser`` (the authorised srv/probe/config request, or
+``disarm_laser`` or a power of 0 (the service disarms when its session loses the router), when
+the service stops reading for ``consumer_timeout_s`` (its loop is stuck: the watchdog trip),
+and at ``close`` (the service's SIGINT / SIGTERM path and its exit); on only in ``arm_laser`` (the authorised srv/probe/config request, or
 once after the first connect with ``arm_laser_at_start``) and only when the interlock does not
 read open. After a fault or a reconnect it stays off until armed again.
 """
@@ -88,6 +89,9 @@ class SpectrometerDriverParams:
     """... and when the detector temperature moved more than this since the last one [degC]."""
     call_margin_s: float = 2.0
     """A device call taking longer than the integration time plus this is hung [s]."""
+    consumer_timeout_s: float = 5.0
+    """The laser goes off when the service has not asked for readings this long [s] (its loop
+    is stuck: the same condition that trips its health watchdog)."""
     reconnect_s: float = 1.0
     """First wait before reconnecting after a fault [s]; doubled up to reconnect_max_s."""
     reconnect_max_s: float = 10.0
@@ -100,7 +104,8 @@ class SpectrometerDriverParams:
         if self.readings_per_scan < 1:
             raise ValueError(f"readings_per_scan: must be >= 1, got {self.readings_per_scan}")
         for name in ("integration_time_s", "dark_every_s", "call_margin_s", "reconnect_s",
-                     "reconnect_max_s", "max_integration_time_s"):  # fmt: skip
+                     "reconnect_max_s", "max_integration_time_s",
+                     "consumer_timeout_s"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {value}")
@@ -161,6 +166,7 @@ class SpectrometerProbeDriver:
         self._out: queue.Queue[ScanChunk] = queue.Queue(maxsize=256)
         self._buffer: list[tuple] = []
         self._scan_index = 0
+        self._last_read = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"{name}-acquisition", daemon=True)
         self._thread.start()
 
@@ -232,6 +238,7 @@ class SpectrometerProbeDriver:
             self._submit(lambda: self._laser_off("disarm"))
 
     def read(self, timeout_s: float) -> ScanChunk | None:
+        self._last_read = time.monotonic()
         if self._closed.is_set():
             return None
         try:
@@ -310,6 +317,7 @@ class SpectrometerProbeDriver:
                     continue
             try:
                 self._serve_requests()
+                self._check_consumer()
                 if self._arm_pending:
                     self._arm_pending = False
                     self._arm()
@@ -344,7 +352,10 @@ class SpectrometerProbeDriver:
         if info.wavenumbers_cm1 is not None and self.params.laser_nm is None:
             shift = np.asarray(info.wavenumbers_cm1, dtype=np.float64)
         else:
-            laser_nm = self.params.laser_nm or info.laser_nm
+            # The driver's setting, else the backend's configured one (Ocean: its device
+            # section), else the instrument's own (Wasatch EEPROM).
+            laser_nm = (self.params.laser_nm or getattr(self._spec, "configured_laser_nm", None)
+                        or info.laser_nm)  # fmt: skip
             if laser_nm is None:
                 raise DriverError(f"{self.probe_id}: {info.model} {info.serial} does not know its "
                                   "laser wavelength: set laser_nm")  # fmt: skip
@@ -408,6 +419,12 @@ class SpectrometerProbeDriver:
         self._laser_on = self._laser.is_on() if self._laser is not None else False
         if why:
             log.info("%s: laser off (%s)", self.probe_id, why)
+
+    def _check_consumer(self) -> None:
+        idle = time.monotonic() - self._last_read
+        if self._armed and idle > self.params.consumer_timeout_s:
+            self.counters["laser_off_consumer_stuck"] += 1
+            self._laser_off(f"the service has not read for {idle:.1f} s (stuck loop)")
 
     def _maybe_dark(self) -> None:
         if not self._dark_due():

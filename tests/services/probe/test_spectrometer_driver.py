@@ -256,3 +256,51 @@ def test_per_reading_chunks_number_their_place_in_the_scan():
         assert [c.scan_index for c in chunks] == [0, 0, 0, 0, 1, 1]
     finally:
         driver.close()
+
+
+def test_the_laser_goes_off_when_the_service_stops_reading():
+    inst = FakeInstrument()
+    driver, _ = _driver(inst, consumer_timeout_s=0.3)
+    try:
+        driver.arm_laser()
+        assert inst.laser
+        # Nobody calls read(): the service's loop is stuck (what trips its health watchdog).
+        assert wait_for(lambda: not inst.laser, 3.0)
+        assert driver.counters["laser_off_consumer_stuck"] == 1 and not driver.laser_emitting
+    finally:
+        driver.close()
+
+
+def test_the_probe_service_switches_the_laser_off_when_its_session_loses_the_router(monkeypatch):
+    """The service's link check (the bus's router gone) and its stop path, with this driver."""
+    from raspectloc_common.bus import BusConfig
+    from services.probe import service
+    from services.probe.driver_api import DriverSpec
+    from tests.services.probe.harness import router
+
+    inst = FakeInstrument()
+    drivers = dict(service.DRIVERS)
+    drivers["fake"] = DriverSpec(
+        SpectrometerDriverParams,
+        lambda p, ctx: SpectrometerProbeDriver(p, ctx, lambda: inst, "fake-probe"),
+        "in-memory instrument",
+    )
+    monkeypatch.setattr(service, "DRIVERS", drivers)
+    params = service.ProbeServiceParams(driver="fake")
+    driver_params = SpectrometerDriverParams(
+        integration_time_s=0.005, arm_laser_at_start=True,
+        laser=LaserParams(kind="integrated", power_mw=80.0),
+    )  # fmt: skip
+    stop = threading.Event()
+    with router() as (hub, endpoint):
+        bus = BusConfig(mode="client", connect=(endpoint,), root=hub.root)
+        thread = threading.Thread(target=service.main,
+                                  args=(params, driver_params, bus, "probe", stop))  # fmt: skip
+        thread.start()
+        assert wait_for(lambda: inst.laser, 10.0)  # armed at start, as configured
+    # The router is gone: the laser goes off within the link check's period.
+    assert wait_for(lambda: not inst.laser, 3.0)
+    assert ("laser", False) in inst.calls
+    stop.set()
+    thread.join(15.0)
+    assert not thread.is_alive() and inst.closed and not inst.laser
