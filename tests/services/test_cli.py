@@ -14,7 +14,7 @@ import pytest
 from services import cli
 
 REPO = Path(__file__).resolve().parents[2]
-IMPORT_NAMES = {"pyserial": "serial", "rerun-sdk": "rerun", "eclipse-zenoh": "zenoh"}
+IMPORT_NAMES = {"pyserial": "serial", "rerun-sdk": "rerun", "eclipse-zenoh": "zenoh", "pyusb": "usb"}
 """Distribution -> import name where they differ."""
 
 
