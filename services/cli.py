@@ -78,7 +78,8 @@ EXTRAS: dict[str, str] = {
     "scipy": "all", "pybaselines": "all", "numba": "all", "mcap": "all",
     "zstandard": "all", "rerun": "all", "rich": "all", "serial": "probe",
     "matplotlib": "bench", "cryptography": "secure", "evo": "dev", "rosbags": "all",
-    "seabreeze": "seabreeze", "usb": "seabreeze",
+    "seabreeze": "seabreeze", "usb": "seabreeze", "wasatch": "wasatch",
+    "dynamixel_sdk": "stage",
 }  # fmt: skip
 """Import name of an optional dependency -> the extra of pyproject.toml that installs it
 (a test checks this against pyproject.toml)."""

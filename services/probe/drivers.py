@@ -3,6 +3,9 @@
 - ``sim``: the simulated probe (``sim_driver``), paced by ``sim/clock``.
 - ``serial``: a real Raman instrument over a serial line (``serial_driver``; protocol in
   ``PROTOCOL.md``).
+- ``wasatch``, ``seabreeze``: USB spectrometers (Wasatch Photonics, Ocean Insight) through their
+  vendors' libraries (``usb_drivers``: ``spectrometer_driver`` over ``wasatch_backend`` /
+  ``seabreeze_backend``; docs/instruments.md).
 
 Every driver satisfies ``driver_api.ProbeDriver``. The names below are re-exported so the
 service and tests need only this module.
@@ -24,6 +27,12 @@ from services.probe.driver_api import (
 )
 from services.probe.serial_driver import SerialProbeDriver, SerialProbeParams
 from services.probe.sim_driver import SimProbeDriver, SimProbeParams
+from services.probe.usb_drivers import (
+    SeabreezeDriverParams,
+    WasatchDriverParams,
+    build_seabreeze,
+    build_wasatch,
+)
 
 __all__ = [
     "DRIVERS",
@@ -53,6 +62,16 @@ DRIVERS: Mapping[str, DriverSpec] = MappingProxyType(
             SerialProbeParams,
             SerialProbeDriver,
             "serial Raman instrument (services/probe/PROTOCOL.md) over pyserial",
+        ),
+        "wasatch": DriverSpec(
+            WasatchDriverParams,
+            build_wasatch,
+            "Wasatch Photonics Raman spectrometer over USB (wasatch), its own laser",
+        ),
+        "seabreeze": DriverSpec(
+            SeabreezeDriverParams,
+            build_seabreeze,
+            "Ocean Insight spectrometer over USB (pyseabreeze), a separate laser",
         ),
     }
 )

@@ -14,7 +14,8 @@ import pytest
 from services import cli
 
 REPO = Path(__file__).resolve().parents[2]
-IMPORT_NAMES = {"pyserial": "serial", "rerun-sdk": "rerun", "eclipse-zenoh": "zenoh", "pyusb": "usb"}
+IMPORT_NAMES = {"pyserial": "serial", "rerun-sdk": "rerun", "eclipse-zenoh": "zenoh", "pyusb": "usb",
+                "dynamixel-sdk": "dynamixel_sdk"}
 """Distribution -> import name where they differ."""
 
 

@@ -8,6 +8,7 @@ probe physics) and handed to the fake instrument at its USB boundary, on its own
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import time
@@ -55,17 +56,20 @@ class SimTime:
 
 
 def pixel_counts(scene: MapScene, shifts: np.ndarray, sim: SimTime, stage: FakeStagePort,
-                 laser: FakeLaserPort, integration_s: float, rng) -> np.ndarray:  # fmt: skip
+                 lit: bool, integration_s: float, rng) -> np.ndarray:  # fmt: skip
     """What the instrument's pixels see now: the scene's spectrum at the true pose and the
-    stage's bearing, from the map's axis onto the pixels' Raman shifts."""
+    stage's bearing (dark when the laser is off), from the map's axis onto the pixels' Raman
+    shifts."""
     bearing = math.radians(stage.angle)
-    power = 100.0 if laser.on else 0.0
-    on_axis = scene.counts(sim.now(), bearing, integration_s, power, rng)
+    on_axis = scene.counts(sim.now(), bearing, integration_s, 100.0 if lit else 0.0, rng)
     return np.interp(shifts, scene.wavenumbers, on_axis, left=on_axis[0], right=on_axis[-1])
 
 
 def run_and_localise(tmp_path, open_device, shifts_of, hook, laser_kind="serial"):
-    """Drive the tour with the stage sweeping, record scans + odometry, localise offline."""
+    """Drive the tour with the stage sweeping, record scans + odometry, localise offline.
+
+    ``hook(device, spectrum)`` installs ``spectrum(integration_s, lit)`` as the fake's source of
+    counts; with laser kind serial the fake laser port says whether it is lit."""
     grid = MaterialMap.load(HOTEL)
     sim = SimTime()
     scene = MapScene(grid, truth_at)
@@ -86,8 +90,9 @@ def run_and_localise(tmp_path, open_device, shifts_of, hook, laser_kind="serial"
         device = open_device()
         opened.append(device)
         shifts = shifts_of(device)
-        hook(device, lambda integration_s: pixel_counts(scene, shifts, sim, stage, laser,
-                                                        integration_s, rng))  # fmt: skip
+        hook(device, lambda integration_s, lit: pixel_counts(
+            scene, shifts, sim, stage, laser.on if laser_kind == "serial" else lit,
+            integration_s, rng))  # fmt: skip
         return device
 
     driver = SpectrometerProbeDriver(
@@ -138,20 +143,27 @@ def run_and_localise(tmp_path, open_device, shifts_of, hook, laser_kind="serial"
 
 # ---------------------------------------------------------------- seabreeze (Ocean USB2000+)
 
-seabreeze = pytest.importorskip("seabreeze")
-pytest.importorskip("usb.core")
-
-from tests.services.probe.usb_fakes.ocean import FakeUSB2000Plus, FakeUSBBus  # noqa: E402
+needs_seabreeze = pytest.mark.skipif(
+    importlib.util.find_spec("seabreeze") is None or importlib.util.find_spec("usb") is None,
+    reason="seabreeze / pyusb not installed (pip install raspectloc[seabreeze])",
+)
+needs_wasatch = pytest.mark.skipif(
+    importlib.util.find_spec("wasatch") is None or importlib.util.find_spec("usb") is None,
+    reason="wasatch / pyusb not installed (pip install raspectloc[wasatch])",
+)
 
 
 @pytest.fixture
 def ocean(monkeypatch):
+    from tests.services.probe.usb_fakes.ocean import FakeUSB2000Plus, FakeUSBBus
+
     bus = FakeUSBBus().install(monkeypatch)
     # pace: a spectrum is ready after the integration time, as on the instrument (readings
     # faster than that would put the same evidence into the filter many times over).
     return bus.plug(FakeUSB2000Plus("USB2+F01234", pace=True))
 
 
+@needs_seabreeze
 def test_probe_check_seabreeze_json_against_a_faked_usb2000plus(ocean, capsys):
     from services.cli import main
 
@@ -166,6 +178,7 @@ def test_probe_check_seabreeze_json_against_a_faked_usb2000plus(ocean, capsys):
     assert report["reading"] == {"min": 100.0, "max": 900.0, "saturated": False}
 
 
+@needs_seabreeze
 def test_probe_check_needs_the_laser_wavelength_for_an_ocean(ocean, capsys):
     from services.cli import main
 
@@ -173,12 +186,13 @@ def test_probe_check_needs_the_laser_wavelength_for_an_ocean(ocean, capsys):
     assert "laser_nm" in capsys.readouterr().err
 
 
+@needs_seabreeze
 @pytest.mark.slow
 def test_a_localiser_fed_by_the_seabreeze_driver_converges(ocean, tmp_path):
     from services.probe.seabreeze_backend import SeabreezeParams, open_seabreeze
 
     def hook(device, spectrum):
-        ocean.spectrum = lambda integration_us: np.clip(spectrum(integration_us * 1e-6), 0, 65535)
+        ocean.spectrum = lambda us: np.clip(spectrum(us * 1e-6, False), 0, 65535)
 
     final, driver, opened, scans = run_and_localise(
         tmp_path, lambda: open_seabreeze(SeabreezeParams(laser_nm=LASER_NM), 0.01),
@@ -187,3 +201,49 @@ def test_a_localiser_fed_by_the_seabreeze_driver_converges(ocean, tmp_path):
     print(f"seabreeze: {len(scans)} scans, final error {final:.3f} m, {dict(driver.counters)}")
     assert final < 0.2
     assert driver.counters["dark_frames"] >= 1 and driver.counters["faults"] == 0
+
+
+# ---------------------------------------------------------------- wasatch (WP-785)
+
+
+@pytest.fixture
+def wp785(monkeypatch):
+    from tests.services.probe.usb_fakes.wasatch import FakeWasatch, FakeWasatchBus
+
+    device = FakeWasatch()
+    device.realtime = True  # a read takes the integration time, as on the device
+    FakeWasatchBus(device).install(monkeypatch)
+    return device
+
+
+@needs_wasatch
+def test_probe_check_wasatch_json_against_a_usb_level_fake(wp785, capsys):
+    from services.cli import main
+
+    wp785.spectrum_fn = lambda ms, firing: np.full(1024, 2500.0 if firing else 400.0)
+    assert main(["probe", "check", "--driver", "wasatch", "--json", "--lit"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert (report["driver"], report["model"], report["serial"]) == ("wasatch", "WP-785", "WP-00123")
+    assert report["pixels"] == 1024 and report["laser_nm"] == pytest.approx(785.0)
+    assert report["axis_cm1"][0] < 150.0 < 1700.0 < report["axis_cm1"][1]  # from the EEPROM
+    assert report["reading"]["max"] == pytest.approx(400.0)  # dark: the laser was off
+    assert report["lit_reading"]["max"] == pytest.approx(2500.0)
+    assert not wp785.laser_latch and not wp785.laser_firing  # off again after the lit read
+
+
+@needs_wasatch
+@pytest.mark.slow
+def test_a_localiser_fed_by_the_wasatch_driver_converges(wp785, tmp_path):
+    from services.probe.wasatch_backend import WasatchParams, open_wasatch
+
+    def hook(device, spectrum):
+        wp785.spectrum_fn = lambda ms, firing: np.clip(spectrum(ms * 1e-3, firing), 0, 65534)
+
+    final, driver, opened, scans = run_and_localise(
+        tmp_path, lambda: open_wasatch(WasatchParams(laser_power_mw=100.0)),
+        lambda device: np.asarray(device.info.wavenumbers_cm1), hook, laser_kind="integrated",
+    )  # fmt: skip
+    print(f"wasatch: {len(scans)} scans, final error {final:.3f} m, {dict(driver.counters)}")
+    assert final < 0.2
+    assert driver.counters["dark_frames"] >= 1 and driver.counters["faults"] == 0
+    assert not wp785.laser_latch and not wp785.laser_firing  # off after close
