@@ -44,6 +44,14 @@ COMPONENTS: tuple[tuple[str, str], ...] = (
     ("services.localiser.ros2_io", "LocaliserRos2Params"),
     ("services.odometry.ros2_source", "Ros2SourceParams"),
     ("raspectloc_common.ros2", "Ros2Params"),
+    ("services.probe.spectrometer_driver", "SpectrometerDriverParams"),
+    ("services.probe.wasatch_backend", "WasatchParams"),
+    ("services.probe.seabreeze_backend", "SeabreezeParams"),
+    ("services.probe.laser", "LaserParams"),
+    ("services.probe.laser", "SerialLaserParams"),
+    ("services.probe.laser", "GpioLaserParams"),
+    ("services.probe.pointing", "PointingParams"),
+    ("services.probe.pointing", "StageParams"),
 )
 
 

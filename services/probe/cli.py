@@ -1,5 +1,8 @@
 """Run the Raman probe service: publish probe scans on <root>/probe/scan.
 
+Also: `raspectloc probe list` (USB spectrometers found) and `raspectloc probe check --driver
+wasatch|seabreeze [--serial SN] [--laser-nm NM] [--lit] [--json]` (open one, read, report).
+
 The config file (YAML) has two sections: `bus` (how to join Zenoh: BusConfig fields mode,
 connect, listen, root, ...) and `probe` (driver, publish mode, and the driver's own
 sub-section named after it). Unknown keys are errors. Relative paths are taken from the
@@ -13,7 +16,7 @@ map, route, preset and seed):
     connect: [tcp/127.0.0.1:7447]
     root: rsl/robot
   probe:
-    driver: sim                  # drivers: sim, serial
+    driver: sim                  # drivers: sim, serial, wasatch, seabreeze (docs/instruments.md)
     publish: per_rotation        # or per_reading (one message per reading)
     block: true                  # wait on congestion instead of dropping a scan
     sim:

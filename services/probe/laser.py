@@ -85,18 +85,25 @@ class SerialLaserParams:
     port: str = ""
     """Serial device or pyserial URL (required)."""
     baudrate: int = 9600
+    """Line speed [Bd]."""
     on_command: str = "EN 1"
+    """Switches the laser on (a line, eol appended)."""
     off_command: str = "EN 0"
+    """Switches the laser off."""
     query_command: str = "EN?"
     """Asks for the state; the reply is compared with on_reply / off_reply."""
     on_reply: str = "1"
+    """The query's reply while the laser is on."""
     off_reply: str = "0"
+    """The query's reply while the laser is off."""
     power_command: str = ""
     """Sets the power, '{mw}' replaced by the value (e.g. 'P {mw:.1f}'); empty: not supported."""
     interlock_command: str = ""
     """Asks for the interlock; the reply 'interlock_closed_reply' means closed; empty: none."""
     interlock_closed_reply: str = "1"
+    """The interlock query's reply while the interlock is closed."""
     eol: str = "\n"
+    """Line ending sent after each command."""
     timeout_s: float = 0.5
     """Wait for a reply [s]."""
 
@@ -113,6 +120,7 @@ class GpioLaserParams:
     """An enable line (and an optional interlock input) on a GPIO chip."""
 
     chip: str = "/dev/gpiochip0"
+    """The GPIO chip device."""
     enable_line: int = -1
     """Line offset of the laser enable output (required)."""
     active_low: bool = False
@@ -120,6 +128,7 @@ class GpioLaserParams:
     interlock_line: int | None = None
     """Line offset of an interlock input (high = closed, unless interlock_active_low)."""
     interlock_active_low: bool = False
+    """The interlock input reads low when closed."""
 
     def __post_init__(self) -> None:
         if self.enable_line < 0:
@@ -139,7 +148,9 @@ class LaserParams:
     assumed_power_mw: float = 0.0
     """kind none: the power readings are reported with [mW]; 0 = not emitting."""
     serial: SerialLaserParams = field(default_factory=SerialLaserParams)
+    """kind serial: the laser driver's port and commands."""
     gpio: GpioLaserParams | None = None
+    """kind gpio: the chip and lines."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("integrated", "none", "serial", "gpio"):

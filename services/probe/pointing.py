@@ -44,18 +44,27 @@ class StageParams:
     """A rotation stage and its sweep."""
 
     device: Literal["dynamixel", "serial"] = "serial"
+    """dynamixel (protocol 2.0 servo) or serial (MOVE/POS? stepper controller)."""
     port: str = ""
     """Serial device of the stage (required)."""
     baudrate: int = 57_600
+    """Line speed of the stage [Bd]."""
     dynamixel_id: int = 1
+    """The servo's id on its bus (dynamixel)."""
     min_rad: float = -math.pi / 2
+    """First bearing of the sweep [rad, robot frame]."""
     max_rad: float = math.pi / 2
+    """Last bearing of the sweep [rad]."""
     step_rad: float = math.radians(10.0)
+    """Bearing step between readings [rad]."""
     pattern: Literal["sawtooth", "triangle"] = "triangle"
+    """sawtooth: min..max then back to min; triangle: min..max..min."""
     offset_rad: float = 0.0
     """Stage angle that faces bearing 0 (robot x axis) [rad]."""
     tolerance_rad: float = math.radians(1.0)
+    """A move has arrived when the measured angle is this close [rad]."""
     settle_timeout_s: float = 2.0
+    """Longest wait for a move to arrive [s] (else a DriverError)."""
 
     def __post_init__(self) -> None:
         if self.device not in ("dynamixel", "serial"):
@@ -75,9 +84,11 @@ class PointingParams:
     """The ``pointing:`` section of a spectrometer driver."""
 
     kind: Literal["fixed", "stage"] = "fixed"
+    """fixed probes or a rotation stage."""
     bearings: tuple[float, ...] = (0.0,)
     """fixed: the probes' bearings [rad, robot frame], one reading each in turn."""
     stage: StageParams | None = None
+    """kind stage: the stage and its sweep."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("fixed", "stage"):

@@ -95,6 +95,7 @@ class SpectrometerDriverParams:
     reconnect_s: float = 1.0
     """First wait before reconnecting after a fault [s]; doubled up to reconnect_max_s."""
     reconnect_max_s: float = 10.0
+    """Longest wait between reconnect attempts [s]."""
     max_integration_time_s: float = 10.0
     """Longest integration time configure accepts [s] (also capped by the instrument)."""
     max_laser_power_mw: float = 500.0

@@ -154,7 +154,8 @@ def test_params_need_a_route_and_sane_limits() -> None:
         SimProbeParams()
     with pytest.raises(ValueError, match="max_laser_power_mw"):
         SimProbeParams(route=ROUTE, max_laser_power_mw=0.0)
-    assert set(DRIVERS) == {"sim", "serial"} and DRIVERS["sim"].params is SimProbeParams
+    assert set(DRIVERS) == {"sim", "serial", "wasatch", "seabreeze"}
+    assert DRIVERS["sim"].params is SimProbeParams
 
 
 IMPORT_CHECK = """
