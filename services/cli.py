@@ -79,7 +79,7 @@ EXTRAS: dict[str, str] = {
     "zstandard": "all", "rerun": "all", "rich": "all", "serial": "probe",
     "matplotlib": "bench", "cryptography": "secure", "evo": "dev", "rosbags": "all",
     "seabreeze": "seabreeze", "usb": "seabreeze", "wasatch": "wasatch",
-    "dynamixel_sdk": "stage",
+    "dynamixel_sdk": "stage", "gpiod": "gpio",
 }  # fmt: skip
 """Import name of an optional dependency -> the extra of pyproject.toml that installs it
 (a test checks this against pyproject.toml)."""

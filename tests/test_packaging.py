@@ -130,8 +130,9 @@ def test_wheel_with_all_runs_the_demo_and_the_embedded_map_from_an_empty_folder(
     assert all(Path(p).is_relative_to(tmp_path / "venv") for p in where), where
     embedded = Path(where[1])
     for folder, repo_folder in (("deploy", REPO / "deploy"), ("maps/hotel", REPO / "maps/hotel")):
-        for f in repo_folder.iterdir():
-            assert (embedded / folder / f.name).read_bytes() == f.read_bytes(), f
+        for f in (p for p in repo_folder.rglob("*") if p.is_file()):
+            rel = f.relative_to(repo_folder)
+            assert (embedded / folder / rel).read_bytes() == f.read_bytes(), f
 
     version = _run(bin_dir, here, "--version")
     assert version.returncode == 0 and version.stdout.strip() == "raspectloc 0.1.0"

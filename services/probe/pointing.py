@@ -9,9 +9,12 @@ frame] the probe faces during it (for a stage: measured after the move settled, 
   ``step_rad`` steps, as a sawtooth (back to the start after the end) or a triangle (back and
   forth); ``offset_rad`` is the stage angle that faces bearing 0. Two stages:
   - ``dynamixel``: a Dynamixel X-series servo (protocol 2.0) through ``dynamixel-sdk``:
-    torque enable (64), goal position (116), present position (132); 4096 steps per turn.
-  - ``serial``: a stepper controller on a serial line speaking ``MOVE <deg>`` -> ``OK`` and
-    ``POS?`` -> ``POS <deg>`` (one line each, '\\n').
+    torque enable (64), profile velocity (112), goal position (116), present position (132);
+    4096 steps per turn (calls as in dynamixel-sdk 4.1.0: ``PortHandler``, ``PacketHandler(2.0)``,
+    ``write1ByteTxRx`` / ``write4ByteTxRx`` -> (result, error), ``read4ByteTxRx`` -> (value,
+    result, error)).
+  - ``serial``: a stepper controller on a serial line speaking ``MOVE <deg>`` -> ``OK``,
+    ``POS?`` -> ``POS <deg>`` and ``SPEED <deg/s>`` -> ``OK`` (one line each, '\\n').
   A move that does not reach the goal within ``tolerance_rad`` in ``settle_timeout_s`` is a
   DriverError (the driver marks itself down and retries later).
 """
@@ -28,7 +31,7 @@ from raspectloc_common.errors import DriverError
 __all__ = ["FixedPointing", "Pointing", "PointingParams", "StageParams", "StagePointing",
            "open_pointing", "sweep"]  # fmt: skip
 
-_DXL_TORQUE, _DXL_GOAL, _DXL_PRESENT, _DXL_STEPS = 64, 116, 132, 4096
+_DXL_TORQUE, _DXL_VELOCITY, _DXL_GOAL, _DXL_PRESENT, _DXL_STEPS = 64, 112, 116, 132, 4096
 
 
 class Pointing(Protocol):
@@ -65,6 +68,9 @@ class StageParams:
     """A move has arrived when the measured angle is this close [rad]."""
     settle_timeout_s: float = 2.0
     """Longest wait for a move to arrive [s] (else a DriverError)."""
+    speed_rad_s: float | None = None
+    """Turning speed [rad/s]; None: the stage's own setting (dynamixel: profile velocity;
+    serial: ``SPEED <deg/s>`` -> ``OK`` at open)."""
 
     def __post_init__(self) -> None:
         if self.device not in ("dynamixel", "serial"):
@@ -77,6 +83,10 @@ class StageParams:
             raise ValueError(f"pattern: {self.pattern!r} is not sawtooth or triangle")
         if not (self.settle_timeout_s > 0 and self.tolerance_rad > 0):
             raise ValueError("settle_timeout_s and tolerance_rad must be > 0")
+        if self.speed_rad_s is not None and not (
+            math.isfinite(self.speed_rad_s) and self.speed_rad_s > 0
+        ):
+            raise ValueError(f"speed_rad_s: must be finite and > 0, got {self.speed_rad_s}")
 
 
 @dataclass(frozen=True)
@@ -136,6 +146,10 @@ class _SerialStage:
             except serial.SerialException as err:
                 raise DriverError(f"stage {params.port}: cannot open: {err}") from err
         self._port, self._where = transport, params.port
+        if params.speed_rad_s is not None:
+            reply = self._line(f"SPEED {math.degrees(params.speed_rad_s):.3f}")
+            if reply != "OK":
+                raise DriverError(f"stage {self._where}: SPEED refused: {reply!r}")
 
     def _line(self, command: str) -> str:
         try:
@@ -181,6 +195,10 @@ class _DynamixelStage:
         self._packet = sdk.PacketHandler(2.0)
         if not self._port.openPort() or not self._port.setBaudRate(params.baudrate):
             raise DriverError(f"stage {params.port}: cannot open at {params.baudrate} Bd")
+        if params.speed_rad_s is not None:  # profile velocity, in units of 0.229 rev/min
+            units = max(1, round(params.speed_rad_s * 60.0 / (2 * math.pi) / 0.229))
+            self._check(self._packet.write4ByteTxRx(self._port, self._id, _DXL_VELOCITY, units),
+                        "profile velocity")  # fmt: skip
         self._check(self._packet.write1ByteTxRx(self._port, self._id, _DXL_TORQUE, 1), "torque")
 
     def _check(self, result: tuple, what: str) -> Any:

@@ -28,7 +28,8 @@ def test_package_data_covers_every_embedded_file() -> None:
     config = tomllib.loads((REPO / "pyproject.toml").read_text())
     patterns = config["tool"]["setuptools"]["package-data"]["raspectloc_common.embedded"]
     root = embedded.root()
-    files = [p for folder in ("deploy", "maps/hotel") for p in (root / folder).iterdir()]
+    files = [p for folder in ("deploy", "maps/hotel") for p in (root / folder).rglob("*")
+             if p.is_file()]
     assert len(files) >= 9
     for f in files:
         rel = f.relative_to(root).as_posix()

@@ -172,14 +172,17 @@ class FakeStagePort:
     """A stepper on a serial line: MOVE <deg> -> OK, POS? -> POS <deg> (arrives at once)."""
 
     def __init__(self, lag: float = 0.0) -> None:
-        self.angle, self.lag = 0.0, lag
+        self.angle, self.lag, self.speed = 0.0, lag, None
         self._reply = b""
         self.written: list[str] = []
 
     def write(self, data: bytes) -> None:
         line = data.decode().strip()
         self.written.append(line)
-        if line.startswith("MOVE "):
+        if line.startswith("SPEED "):
+            self.speed = float(line.split()[1])
+            self._reply = b"OK\n"
+        elif line.startswith("MOVE "):
             self.angle = float(line.split()[1]) + self.lag
             self._reply = b"OK\n"
         elif line == "POS?":
@@ -208,11 +211,13 @@ def test_fixed_probes_take_turns():
 
 def test_serial_stage_reports_the_measured_bearing_and_a_stall():
     port = FakeStagePort()
-    stage = StageParams(port="x", min_rad=-0.2, max_rad=0.2, step_rad=0.2, offset_rad=0.1)
+    stage = StageParams(port="x", min_rad=-0.2, max_rad=0.2, step_rad=0.2, offset_rad=0.1,
+                        speed_rad_s=math.radians(90.0))  # fmt: skip
     pointing = open_pointing(PointingParams(kind="stage", stage=stage), transport=port)
+    assert port.written[0] == "SPEED 90.000" and port.speed == 90.0
     got = [pointing.next_bearing() for _ in range(4)]
     assert got == pytest.approx([-0.2, 0.0, 0.2, 0.0], abs=1e-4)
-    assert port.written[0] == f"MOVE {math.degrees(-0.2 + 0.1):.3f}"  # offset applied
+    assert port.written[1] == f"MOVE {math.degrees(-0.2 + 0.1):.3f}"  # offset applied
     stuck = open_pointing(PointingParams(kind="stage", stage=StageParams(
         port="x", settle_timeout_s=0.05)), transport=FakeStagePort(lag=5.0))  # fmt: skip
     with pytest.raises(DriverError, match="not -90.0 deg after 0.05 s"):
@@ -248,7 +253,8 @@ def test_dynamixel_stage_speaks_protocol_2_registers():
 
         def write4ByteTxRx(self, port, dxl_id, address, value):  # noqa: N802
             calls.append(("w4", dxl_id, address, value))
-            Packet.position = value
+            if address == 116:  # goal position: the fake servo arrives at once
+                Packet.position = value
             return 0, 0
 
         def read4ByteTxRx(self, port, dxl_id, address):  # noqa: N802
@@ -256,11 +262,13 @@ def test_dynamixel_stage_speaks_protocol_2_registers():
 
     sdk = types.SimpleNamespace(PortHandler=Port, PacketHandler=Packet, COMM_SUCCESS=0)
     stage = StageParams(device="dynamixel", port="/dev/ttyUSB1", dynamixel_id=3, min_rad=0.0,
-                        max_rad=math.pi / 2, step_rad=math.pi / 2)  # fmt: skip
+                        max_rad=math.pi / 2, step_rad=math.pi / 2,
+                        speed_rad_s=2 * math.pi * 0.229 * 10 / 60)  # 10 units  # fmt: skip
     pointing = open_pointing(PointingParams(kind="stage", stage=stage), transport=sdk)
     assert pointing.next_bearing() == pytest.approx(0.0)
     assert pointing.next_bearing() == pytest.approx(math.pi / 2, abs=2e-3)
     assert ("protocol", 2.0) in calls and ("w1", 3, 64, 1) in calls  # torque on
+    assert ("w4", 3, 112, 10) in calls  # profile velocity, before the first goal
     assert ("w4", 3, 116, 2048 + 1024) in calls  # a quarter turn from the centre
     pointing.close()
     assert ("w1", 3, 64, 0) in calls and ("close",) in calls
