@@ -93,8 +93,8 @@ def read_spectra(path: Path) -> tuple[SpectralAxis, np.ndarray, list[str]]:
         raise MapError(f"{path}: cannot read: {err.strerror or err}") from err
     except ValueError as err:
         raise MapError(f"{path}: cannot parse the numbers after the header: {err}") from err
-    names = header[1:]
-    if not names or any(not n for n in names):
+    names = header[1:]  # none: an empty library (a map not labelled with spectra yet)
+    if not header[0] or any(not n for n in names):
         raise MapError(
             f"{path}: header must be 'wavenumber_cm-1,<name>,...' with non-empty names, got {header}"
         )
@@ -150,6 +150,34 @@ def _read_legend(path: Path, names: list[str], material_cls) -> list:
         seen_names.add(name)
         seen_colours.add(colour)
     return out
+
+
+def colour_key(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 RGB -> (...) int32 0xRRGGBB."""
+    rgb = np.asarray(rgb)
+    return (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+
+
+def match_colours(
+    rgb: np.ndarray, colours: list[tuple[int, int, int]] | tuple[tuple[int, int, int], ...]
+) -> tuple[np.ndarray, int]:
+    """Exact legend colour per pixel, as the CVSSP importer classes a painted map.
+
+    rgb (H, W, 3) uint8 -> (ids (H, W) int32, others): ``ids`` is i where the pixel is exactly
+    ``colours[i]``, -1 on white (unpainted) and ``len(colours)`` on any other colour;
+    ``others`` counts those. Anti-aliased edge pixels (blends of two legend colours, or of a
+    colour and white) are deliberately not snapped to the nearest legend colour: the caller
+    classes them as a separate "no known material" category and reports how many there are.
+    """
+    key = colour_key(rgb)
+    values, inverse = np.unique(key.ravel(), return_inverse=True)
+    by_key = {(int(r) << 16) | (int(g) << 8) | int(b): i for i, (r, g, b) in enumerate(colours)}
+    white = (255 << 16) | (255 << 8) | 255
+    lut = np.array(
+        [-1 if k == white else by_key.get(k, len(colours)) for k in values.tolist()], np.int32
+    )
+    ids = lut[inverse.reshape(key.shape)] if values.size else np.zeros(key.shape, np.int32)
+    return ids, int(np.count_nonzero(ids == len(colours)))
 
 
 def _read_image(path: Path) -> np.ndarray:

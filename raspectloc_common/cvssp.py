@@ -113,12 +113,7 @@ def _raw_rod_spectra(folder: Path, m: MaterialMap) -> dict[str, RawSpectrum]:
 
 def _classify(rgb: np.ndarray) -> tuple[np.ndarray, int]:
     """Legend index per pixel (image rows top-down); -1 white; non-legend colours antialiased."""
-    key = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
-    legend_id = np.full(key.shape, len(LEGEND), dtype=np.int32)
-    legend_id[key == 0xFFFFFF] = -1
-    for i, (_, (r, g, b), _, _) in enumerate(LEGEND):
-        legend_id[key == ((r << 16) | (g << 8) | b)] = i
-    return legend_id, int(np.count_nonzero(legend_id == len(LEGEND)))
+    return _map_io.match_colours(rgb, [colour for _, colour, _, _ in LEGEND])
 
 
 def _read_library(folder: Path, which: str) -> tuple[SpectralAxis, np.ndarray]:

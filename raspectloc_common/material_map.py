@@ -14,6 +14,8 @@ Folder format (``MaterialMap.load`` / ``MaterialMap.save``)::
     materials.yaml   materials: list of {name, colour: [r, g, b], spectrum: column or null}.
     spectra.csv      header row ``wavenumber_cm-1,<name>,...``; one row per axis point
                      (strictly increasing wavenumbers [cm^-1]), one column per spectrum.
+                     No name columns: an empty library on that axis (a map imported from an
+                     occupancy grid by ``raspectloc_common.occupancy``, not labelled yet).
 
 Cells: cell (col, row) covers x in [ox + col*res, ox + (col+1)*res) and y in
 [oy + row*res, oy + (row+1)*res). Image row 0 is the top of the map, so arrays here are stored

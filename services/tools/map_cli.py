@@ -4,6 +4,15 @@ raspectloc map import-cvssp SRC OUT [--spectra interp512|default256|rod]
 raspectloc map show DIR [--json]
 raspectloc map query DIR X Y [X Y ...] [--json]
 raspectloc map make-hotel OUT [--seed N]
+raspectloc map import-occupancy MAP.yaml OUT [--axis MIN MAX N]
+raspectloc map export-occupancy DIR OUT.yaml [--format pgm|png]
+raspectloc map label DIR --image LABELS.png --legend LEGEND.yaml [--out OUT]
+raspectloc map render DIR OUT.png [--no-legend] [--scale N]
+
+Your own building: import the SLAM map (ROS map_server YAML + PGM/PNG) with import-occupancy
+(obstacles of material "unknown"), paint the materials in colours on a copy of the map image,
+write a legend (one line per material, "wall: [0, 0, 0]"; or {colour, spectrum, notes}), run
+label, check the result with render. Formats: raspectloc_common.occupancy.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import sys
 import numpy as np
 
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.occupancy import DEFAULT_AXIS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,12 +44,125 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("make-hotel", help="generate the embedded hotel map")
     p.add_argument("out", help="map folder to write (the embedded map lives in maps/hotel)")
     p.add_argument("--seed", type=int, default=0, help="seed of the room material assignment")
+    p = sub.add_parser(
+        "import-occupancy",
+        help="a ROS map_server occupancy grid (YAML + PGM/PNG) as a map folder",
+        description="Read a ROS map_server map (image, resolution, origin, negate, "
+        "occupied_thresh, free_thresh, mode trinary/scale/raw) and write a map folder whose "
+        "occupied cells are obstacles of material 'unknown' until labelled (map label). A "
+        "library already in OUT is kept; otherwise it is empty, on --axis.",
+    )
+    p.add_argument("yaml", help="map_server YAML (slam_toolbox / Cartographer / map_saver)")
+    p.add_argument("out", help="map folder to write")
+    p.add_argument("--axis", nargs=3, type=float, metavar=("MIN", "MAX", "N"), default=None,
+                   help="spectral library axis [cm^-1] and points for a new library "
+                   "(default: {:g} {:g} {:d})".format(*DEFAULT_AXIS))  # fmt: skip
+    p = sub.add_parser(
+        "export-occupancy",
+        help="a map folder's occupancy as a ROS map_server YAML + image (as map_saver)",
+    )
+    p.add_argument("dir", help="map folder (maps/hotel: the embedded map, from any folder)")
+    p.add_argument("out", help="YAML to write; the image goes beside it with the same stem")
+    p.add_argument("--format", choices=("pgm", "png"), default="pgm", help="image format")
+    p = sub.add_parser(
+        "label",
+        help="give the obstacles materials from a painted image and a colour legend",
+        description="Every occupied cell takes the material whose legend colour is painted on "
+        "its pixel; unpainted (white) cells and colours in no legend entry (anti-aliased "
+        "edges) become 'unknown', counted. Paint on free cells is reported and ignored. "
+        "Legend: 'name: [R, G, B]' per line, or 'name: {colour: [R, G, B], spectrum: "
+        "FILE.csv, notes: ...}' (FILE: two columns, Raman shift cm^-1 and intensity, "
+        "resampled onto the library's axis).",
+    )
+    p.add_argument("dir", help="map folder (from import-occupancy)")
+    p.add_argument("--image", required=True, help="painted image, the map's size (PNG)")
+    p.add_argument("--legend", required=True, help="YAML: material name -> colour")
+    p.add_argument("--out", help="map folder to write (default: DIR, in place)")
+    p = sub.add_parser("render", help="a picture of a map with a legend of its materials")
+    p.add_argument("dir", help="map folder (maps/hotel: the embedded map, from any folder)")
+    p.add_argument("png", help="image to write (PNG)")
+    p.add_argument("--no-legend", action="store_true", help="the map only, no legend panel")
+    p.add_argument("--scale", type=int, default=1, help="pixels per cell (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"import-cvssp": _import, "show": _show, "query": _query, "make-hotel": _hotel}[
-        args.action
-    ](args)
+    return {
+        "import-cvssp": _import, "show": _show, "query": _query, "make-hotel": _hotel,
+        "import-occupancy": _import_occupancy, "export-occupancy": _export_occupancy,
+        "label": _label, "render": _render,
+    }[args.action](args)  # fmt: skip
+
+
+def _import_occupancy(args: argparse.Namespace) -> int:
+    from raspectloc_common.occupancy import import_occupancy
+    from raspectloc_common.spectra import SpectralAxis
+
+    axis = None
+    if args.axis is not None:
+        lo, hi, n = args.axis
+        if not (n == int(n) and n >= 2 and hi > lo):
+            print("raspectloc map import-occupancy: error: --axis: expected MIN < MAX and an "
+                  f"integer N >= 2, got {lo:g} {hi:g} {n:g}", file=sys.stderr)  # fmt: skip
+            return 2
+        axis = SpectralAxis.linear(lo, hi, int(n))
+    m, grid = import_occupancy(args.yaml, args.out, axis=axis)
+    print(f"wrote {args.out}: {m.width} x {m.height} cells at {m.resolution} m, origin "
+          f"{list(m.origin)} ({grid.mode}): {int(m.occupied.sum())} occupied (material "
+          f"'unknown'), {int(m.free.sum())} free, {int(m.unknown.sum())} unknown; library "
+          f"{len(m.spectrum_names)} spectra x {m.axis.n} bins")  # fmt: skip
+    return 0
+
+
+def _export_occupancy(args: argparse.Namespace) -> int:
+    from raspectloc_common.occupancy import write_map_server
+
+    m = MaterialMap.load(args.dir)
+    path = write_map_server(m, args.out, image_format=args.format)
+    print(f"wrote {path} and {path.with_suffix('.' + args.format).name}: {m.width} x "
+          f"{m.height} cells at {m.resolution} m")  # fmt: skip
+    return 0
+
+
+def _label(args: argparse.Namespace) -> int:
+    from raspectloc_common.occupancy import label_folder
+
+    out = args.out or args.dir
+    m, rep = label_folder(args.dir, args.image, args.legend, out=args.out)
+    labelled = sum(rep.cells.values())
+    print(f"wrote {out}: {labelled} of {int(m.occupied.sum())} obstacle cells labelled")
+    for name, cells in rep.cells.items():
+        print(f"  {name:<24} {cells:>9} cells")
+    if rep.unpainted:
+        print(f"  {rep.unpainted} obstacle cells unpainted (white): material 'unknown'")
+    if rep.unlisted:
+        top = ", ".join(f"{list(c)} x{n}" for c, n in rep.unlisted_colours)
+        print(f"  {rep.unlisted} obstacle cells in colours of no legend entry (anti-aliased "
+              f"or stray paint): material 'unknown'; most frequent {top}")  # fmt: skip
+    if rep.off_obstacles:
+        print(f"  {rep.off_obstacles} free or unknown cells painted a legend colour: left as "
+              "they were (the occupancy grid decides what is an obstacle)")  # fmt: skip
+    if rep.spectra:
+        print(f"  library: {', '.join(rep.spectra)} from the legend's spectrum files "
+              f"({len(m.spectrum_names)} spectra x {m.axis.n} bins)")  # fmt: skip
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from raspectloc_common.errors import MapError
+    from raspectloc_common.occupancy import render_picture
+
+    if args.scale < 1:
+        print(f"raspectloc map render: error: --scale must be >= 1, got {args.scale}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    m = MaterialMap.load(args.dir)
+    picture = render_picture(m, legend=not args.no_legend, scale=args.scale)
+    try:
+        picture.save(args.png, format="PNG")
+    except OSError as err:
+        raise MapError(f"{args.png}: cannot write: {err.strerror or err}") from err
+    print(f"wrote {args.png}: {picture.width} x {picture.height} pixels")
+    return 0
 
 
 def _import(args: argparse.Namespace) -> int:
