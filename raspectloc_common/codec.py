@@ -13,16 +13,33 @@ a per-field whitelist (``<f4``, ``<f8``, ``<i8``, ``|b1``); a spectral axis as i
 wavenumbers array.
 
 Decoding trusts nothing: the payload size is checked against the type's ``MAX_BYTES`` before
-msgpack runs, msgpack runs with strict limits, every map must hold exactly the expected keys,
-every value its expected wire type, and the message is then built through its validating
-constructor (shapes, finiteness). Any failure raises ``CodecError`` naming the type, the field,
-what was expected and what came; no other exception escapes :func:`decode`.
+msgpack runs, msgpack runs with strict limits, the envelope and the header must hold exactly
+their keys, every body field its expected wire type, and the message is then built through its
+validating constructor (shapes, finiteness). Any failure raises ``CodecError`` naming the type,
+the field, what was expected and what came; no other exception escapes :func:`decode`.
+
+Schema evolution (docs/data-evolution.md):
+
+- a field is added as optional with a default (``_ADDED``): a payload without it decodes to the
+  default, and the encoder leaves it out at its default, so old payloads re-encode byte for byte;
+- a body field this build does not know (a payload from a newer writer) is ignored: dropped,
+  counted in :func:`unknown_field_counts` and logged once per type and field; the message is
+  still validated. Requests (``MUST_UNDERSTAND``) are the exception: a service must not carry
+  out a command other than the one sent, so their unknown fields are refused unless the caller
+  passes ``unknown="ignore"`` (as the recording readers do: reading is not obeying);
+- an incompatible change bumps the type's ``VERSION``, and an upgrade function from every older
+  version stays in ``UPGRADES`` for ever: ``UPGRADES[(type name, v)]`` maps a body of version
+  ``v`` (plain msgpack data) to one of version ``v + 1``; they are applied in order before the
+  body is decoded. A version newer than the build, or one without an upgrade path, is refused.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import re
+import threading
+from collections import Counter
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -34,6 +51,8 @@ from raspectloc_common.errors import CodecError
 from raspectloc_common.spectra import SpectralAxis
 
 T = TypeVar("T", bound=m.Message)
+
+log = logging.getLogger(__name__)
 
 MAX_STR_LEN = 64 * 1024
 MAX_ARRAY_LEN = 16  # msgpack arrays hold poses and shapes only; bulk data travels as bin
@@ -252,6 +271,88 @@ _ADDED: dict[type, dict[str, Any]] = {
     m.PoseEstimate: {"from_update": True},
 }
 
+# Incompatible changes: (type name, version v) -> function turning a body of version v (plain
+# msgpack data, as unpacked) into a body of version v + 1. A type at VERSION n keeps one entry
+# for every v < n for ever, so every payload ever written still decodes. Empty today: every
+# type is at version 1 (tests register a synthetic 0 -> 1 upgrade to exercise the mechanism).
+Upgrade = Callable[[dict[str, Any]], dict[str, Any]]
+UPGRADES: dict[tuple[str, int], Upgrade] = {}
+
+# Requests are commands: a service that ignored a field it does not know would carry out a
+# different command than the one sent (and reply success), so unknown fields are refused here
+# by default. Everything else (data, replies) ignores them.
+MUST_UNDERSTAND: frozenset[type[m.Message]] = frozenset(
+    {
+        m.SetPoseRequest,
+        m.GlobalLocaliseRequest,
+        m.StatusRequest,
+        m.ProbeConfigRequest,
+        m.ReplayControlRequest,
+    }
+)
+UNKNOWN_POLICIES = ("ignore", "reject")
+
+# Unknown fields seen, by (type name, field name); bounded, as names come from the wire.
+MAX_UNKNOWN_KEYS = 256
+_OTHER_FIELDS = "<other fields>"
+_unknown_lock = threading.Lock()
+_unknown_counts: Counter[tuple[str, str]] = Counter()
+
+
+def unknown_field_counts() -> dict[tuple[str, str], int]:
+    """(type name, field name) -> number of decoded payloads in which that body field was
+    unknown to this build and ignored (since start or :func:`reset_unknown_field_counts`).
+    At most ``MAX_UNKNOWN_KEYS`` names are kept; later ones count under ``"<other fields>"``."""
+    with _unknown_lock:
+        return dict(_unknown_counts)
+
+
+def reset_unknown_field_counts() -> None:
+    with _unknown_lock:
+        _unknown_counts.clear()
+
+
+def _count_unknown(cls: type[m.Message], names: list[str]) -> None:
+    new = []
+    with _unknown_lock:
+        for name in names:
+            key = (cls.TYPE_NAME, name[:64])
+            if key not in _unknown_counts and len(_unknown_counts) >= MAX_UNKNOWN_KEYS:
+                key = (cls.TYPE_NAME, _OTHER_FIELDS)
+            if key not in _unknown_counts:
+                new.append(key[1])
+            _unknown_counts[key] += 1
+    if new:  # once per (type, field): a newer writer sends it in every message
+        log.warning(
+            "%s: ignoring body fields this build does not know: %s (a newer writer?)",
+            cls.TYPE_NAME,
+            ", ".join(map(repr, new)),
+        )
+
+
+def reads_version(cls: type[m.Message], version: int) -> bool:
+    """Whether a ``cls`` body of schema ``version`` decodes here (the current version, or an
+    older one with an upgrade registered for every step)."""
+    if version == cls.VERSION:
+        return True
+    return 0 <= version < cls.VERSION and all(
+        (cls.TYPE_NAME, v) in UPGRADES for v in range(version, cls.VERSION)
+    )
+
+
+def _upgrade(cls: type[m.Message], version: int, body: Any) -> Any:
+    for v in range(version, cls.VERSION):
+        if not isinstance(body, dict):
+            raise _fail(f"{cls.TYPE_NAME}.body (version {v})", "a map", body)
+        try:
+            body = UPGRADES[(cls.TYPE_NAME, v)](dict(body))
+        except Exception as err:  # an old payload the upgrade cannot handle: refuse it
+            raise CodecError(
+                f"{cls.TYPE_NAME}.body: upgrade from version {v} failed "
+                f"({type(err).__name__}: {err})"
+            ) from err
+    return body
+
 
 def _is_default(value: Any, default: Any) -> bool:
     """Whether an added field holds its default, so the payload leaves it out: a message that
@@ -293,16 +394,24 @@ def encode(msg: m.Message) -> bytes:
 
 
 def decode(
-    data: bytes | bytearray | memoryview, expected_type: type[m.Message] | None = None
+    data: bytes | bytearray | memoryview,
+    expected_type: type[m.Message] | None = None,
+    *,
+    unknown: str | None = None,
 ) -> m.Message:
     """Parse and validate a payload; ``expected_type`` (if given) must match its type.
 
+    unknown : what to do with body fields this build does not know: "ignore" (drop, count in
+        :func:`unknown_field_counts`), "reject" (``CodecError``), or None = the type's rule
+        (reject for ``MUST_UNDERSTAND`` requests, ignore for everything else).
     Raises ``CodecError`` on any failure (and nothing else).
     """
     if expected_type is not None and expected_type not in _BODIES:
         raise CodecError(
             f"decode: expected_type {expected_type!r} is not a raspectloc message type"
         )
+    if unknown is not None and unknown not in UNKNOWN_POLICIES:
+        raise CodecError(f"decode: unknown must be 'ignore', 'reject' or None, got {unknown!r}")
     if not isinstance(data, bytes | bytearray | memoryview):
         raise _fail("payload", "bytes", data)
     limit = expected_type.MAX_BYTES if expected_type is not None else MAX_PAYLOAD_BYTES
@@ -313,16 +422,18 @@ def decode(
             f"{name}: payload of {size} bytes exceeds the limit of {limit} (refused before decoding)"
         )
     try:
-        return _decode(data, expected_type, size)
+        return _decode(data, expected_type, size, unknown)
     except CodecError:
         raise
     except Exception as err:  # safety net: the contract is "CodecError only"; keep the cause
         raise CodecError(f"{name}: payload rejected ({type(err).__name__}: {err})") from err
 
 
-def decode_as(cls: type[T], data: bytes | bytearray | memoryview) -> T:
+def decode_as(
+    cls: type[T], data: bytes | bytearray | memoryview, *, unknown: str | None = None
+) -> T:
     """Typed :func:`decode`: the payload must hold a ``cls`` message."""
-    return decode(data, cls)  # type: ignore[return-value]
+    return decode(data, cls, unknown=unknown)  # type: ignore[return-value]
 
 
 def encoding_of(cls: type[m.Message]) -> str:
@@ -340,7 +451,7 @@ def type_for_encoding(encoding: str) -> type[m.Message]:
     cls = m.MESSAGE_TYPES.get(match.group(1))
     if cls is None:
         raise CodecError(f"encoding: unknown message type {match.group(1)!r}")
-    if int(match.group(2)) != cls.VERSION:
+    if not reads_version(cls, int(match.group(2))):
         raise CodecError(
             f"encoding: {cls.TYPE_NAME} version {match.group(2)} not supported (reads {cls.VERSION})"
         )
@@ -367,7 +478,10 @@ def _unpack(data: bytes | bytearray | memoryview, limit: int) -> Any:
 
 
 def _decode(
-    data: bytes | bytearray | memoryview, expected: type[m.Message] | None, size: int
+    data: bytes | bytearray | memoryview,
+    expected: type[m.Message] | None,
+    size: int,
+    unknown: str | None,
 ) -> m.Message:
     top = _unpack(data, size)
     if not isinstance(top, dict) or set(top) != {"type", "header", "body"}:
@@ -381,35 +495,45 @@ def _decode(
         raise CodecError(
             f"{cls.TYPE_NAME}: payload of {size} bytes exceeds the limit of {cls.MAX_BYTES}"
         )
-    header = _decode_header(cls, top["header"])
-    body = top["body"]
+    header, version = _decode_header(cls, top["header"])
+    body = _upgrade(cls, version, top["body"])
     spec = _BODIES[cls]
     if not isinstance(body, dict):
         raise _fail(f"{cls.TYPE_NAME}.body", "a map", body)
     added = _ADDED.get(cls, {})
-    if set(body) != set(spec) and not (set(spec) - set(added) <= set(body) <= set(spec)):
-        missing = sorted(set(spec) - set(body) - set(added))
-        extra = sorted(map(str, set(body) - set(spec)))
-        raise CodecError(f"{cls.TYPE_NAME}.body: missing fields {missing}, unknown fields {extra}")
+    missing = sorted(set(spec) - set(body) - set(added))
+    extra = sorted(map(str, set(body) - set(spec)))  # str, or bytes (strict_map_key allows them)
+    policy = unknown or ("reject" if cls in MUST_UNDERSTAND else "ignore")
+    refused = extra if policy == "reject" else []
+    if missing or refused:
+        what = [f"missing fields {missing}"] if missing else []
+        what += [f"unknown fields {refused}"] if refused else []
+        raise CodecError(f"{cls.TYPE_NAME}.body: {', '.join(what)}")
     kwargs = {
         name: dec(body[name], f"{cls.TYPE_NAME}.{name}") if name in body else added[name]
         for name, (_enc, dec) in spec.items()
     }
     try:
-        return cls(header=header, **kwargs)
+        msg = cls(header=header, **kwargs)
     except (ValueError, TypeError) as err:
         raise CodecError(f"{cls.TYPE_NAME}: {err}") from err
+    if extra:  # counted only once the message is valid: a rejected payload counts elsewhere
+        _count_unknown(cls, extra)
+    return msg
 
 
-def _decode_header(cls: type[m.Message], value: Any) -> m.Header:
+def _decode_header(cls: type[m.Message], value: Any) -> tuple[m.Header, int]:
     where = f"{cls.TYPE_NAME}.header"
     if not isinstance(value, dict) or set(value) != _HEADER_KEYS:
         raise _fail(where, "a map with keys v, seq, stamp_ns, frame", value)
     if not _is_int(value["v"]):
         raise _fail(f"{where}.v", "an integer schema version", value["v"])
-    if value["v"] != cls.VERSION:
+    version = value["v"]
+    if not reads_version(cls, version):
+        why = "" if version > cls.VERSION else f", with no upgrade from version {version}"
         raise CodecError(
-            f"{where}.v: schema version {value['v']} not supported (this build reads {cls.VERSION})"
+            f"{where}.v: schema version {version} not supported "
+            f"(this build reads {cls.VERSION}{why})"
         )
     for key, check, expected in (
         ("seq", _is_int, "an integer"),
@@ -420,6 +544,7 @@ def _decode_header(cls: type[m.Message], value: Any) -> m.Header:
     if not isinstance(value["frame"], str):
         raise _fail(f"{where}.frame", "a string", value["frame"])
     try:
-        return m.Header(seq=value["seq"], stamp_ns=value["stamp_ns"], frame=value["frame"])
+        header = m.Header(seq=value["seq"], stamp_ns=value["stamp_ns"], frame=value["frame"])
     except (ValueError, TypeError) as err:
         raise CodecError(f"{where}: {err}") from err
+    return header, version

@@ -37,7 +37,7 @@ from raspectloc_common.spectra import PreprocessingParams, Preprocessor
 from raspectloc_common.trajectory import Trajectory
 
 if TYPE_CHECKING:
-    from raspectloc_common.recording import DecodedMessage
+    from raspectloc_common.recording import DecodedMessage, SkippedMessages
 
 _INIT_STREAM, _FILTER_STREAM = 3, 4
 _MOTION_KEYS = ("alpha1", "alpha2", "alpha3", "alpha4")
@@ -300,10 +300,12 @@ def run_recording(
     feeds them: odometry up to each scan's last reading plus one sample, then the scan.
     """
     from raspectloc_common import keys
+    from raspectloc_common.recording import SkippedMessages
 
     odom_t, odom_p, truth_t, truth_p, scans, lidar = [], [], [], [], [], []
     topics = (keys.ODOM, keys.PROBE_SCAN, keys.SIM_TRUTH, keys.LIDAR_SCAN)
-    for item in recorded_messages(path, topics, params.lidar_mount):
+    skipped = SkippedMessages(max_listed=100)
+    for item in recorded_messages(path, topics, params.lidar_mount, skipped):
         msg = item.message
         if item.topic == keys.ODOM:
             odom_t.append(msg.header.stamp_ns / 1e9)
@@ -369,6 +371,7 @@ def run_recording(
                  "sigma": None if init.sigma is None else list(init.sigma),
                  "start": None if start is None else start.tolist()},
         "scans": len(scans), "updates": int(mcl.counters["updates"]), "counters": dict(mcl.counters),
+        "skipped_messages": {"undecodable": skipped.total, "by_topic": skipped.by_topic()},
         "timing": {"filter_wall_s": filter_s, "real_time_s": float(odom.stamps[-1] - odom.stamps[0]),
                    "filter_breakdown_s": dict(mcl.timing)},
     }  # fmt: skip
@@ -386,17 +389,22 @@ def run_recording(
 
 
 def recorded_messages(
-    path: str | Path, topics: tuple[str, ...], lidar_mount: tuple[float, float, float]
+    path: str | Path,
+    topics: tuple[str, ...],
+    lidar_mount: tuple[float, float, float],
+    skipped: SkippedMessages | None = None,
 ) -> Iterator[DecodedMessage]:
     """The decoded ``topics`` of an MCAP recording, or of a rosbag2 bag (any folder is taken
-    for one, so a folder that is not a bag says so rather than "cannot open")."""
+    for one, so a folder that is not a bag says so rather than "cannot open"). An MCAP
+    message that does not decode is skipped and counted in ``skipped``
+    (``recording.iter_messages``); a bag counts its own skips."""
     if Path(path).is_dir():
         from raspectloc_common.rosbag2 import read_rosbag2
 
         return read_rosbag2(path, topics, lidar_mount=lidar_mount)
     from raspectloc_common.recording import iter_messages
 
-    return iter_messages(path, keys=topics)
+    return iter_messages(path, keys=topics, skipped=skipped)
 
 
 def _increasing(stamps: np.ndarray, poses: np.ndarray, what: str) -> Trajectory:

@@ -17,6 +17,12 @@ File layout (written by :class:`RecordingWriter`)::
   nondecreasing through the file (so file order is log-time order); publish time = the payload
   header's ``stamp_ns``.
 
+Reading decoded messages (:func:`iter_messages`) skips a message whose payload does not
+decode (a bug in its writer, a type or version this build cannot read) instead of ending the
+read: it is counted per topic and reason in a :class:`SkippedMessages` the caller passes (and
+logged once per topic), so one bad message never hides the rest of a file. Body fields this
+build does not know are ignored (``codec.decode(..., unknown="ignore")``); docs/data-evolution.md.
+
 Crash safety: records go straight to the OS (no user-space buffer), a chunk is closed when it
 exceeds ``chunk_size`` bytes or is older than ``flush_interval_s``, so a killed writer loses at
 most the open chunk. Reading goes record by record with its own framing, not through the
@@ -34,7 +40,7 @@ import os
 import re
 import struct
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -311,6 +317,8 @@ class RecordingWriter:
             cls: type[m.Message] | None = codec.type_for_encoding(encoding)
         except CodecError:
             cls = None  # kept, without a schema (e.g. a newer message version)
+        if cls is not None and encoding != cls.ENCODING:
+            cls = None  # an older version (read through an upgrade): no schema of this one
         with self._guard():
             schema_id = 0
             if cls is not None:
@@ -562,19 +570,118 @@ def iter_raw(
         log.warning("%s", state.describe())
 
 
+@dataclass(frozen=True)
+class SkippedMessage:
+    """One message a read skipped: topic, log time [ns], short reason, the codec's full text."""
+
+    topic: str
+    log_time_ns: int
+    reason: str
+    detail: str
+
+
+_REASON_TAIL = re.compile(r", got .*$| \(.*$", re.DOTALL)
+
+
+def skip_reason(err: Exception) -> str:
+    """A short reason for counting: the codec's message without the offending value (``got
+    ...``) or detail in parentheses, so alike failures count together."""
+    text = _REASON_TAIL.sub("", str(err)).strip()
+    return text[:120] or type(err).__name__
+
+
+@dataclass
+class SkippedMessages:
+    """What a read of decoded messages skipped, for the caller to report.
+
+    Pass one to :func:`iter_messages` (``skipped=``) and look at it once the iteration is done
+    (or while it runs). ``counts`` is (topic, reason) -> number of messages; ``listed`` holds
+    the first ``max_listed`` of them with their log times; ``decoded`` counts the messages that
+    were yielded. Each topic's first skip is logged as a warning (with the file, the log time
+    and the codec's message), and the end of a read that skipped any logs a summary.
+    """
+
+    max_listed: int = 10_000
+    decoded: int = 0
+    counts: Counter[tuple[str, str]] = field(default_factory=Counter)
+    listed: list[SkippedMessage] = field(default_factory=list)
+    _logged: set[str] = field(default_factory=set, repr=False)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def by_topic(self) -> dict[str, int]:
+        out: Counter[str] = Counter()
+        for (topic, _reason), n in self.counts.items():
+            out[topic] += n
+        return dict(sorted(out.items()))
+
+    def add(self, path: str | Path, topic: str, log_time_ns: int, err: Exception) -> None:
+        reason = skip_reason(err)
+        self.counts[(topic, reason)] += 1
+        if len(self.listed) < self.max_listed:
+            self.listed.append(SkippedMessage(topic, log_time_ns, reason, str(err)))
+        if topic not in self._logged:
+            self._logged.add(topic)
+            log.warning(
+                "%s: skipping undecodable %s message at log time %d ns (further ones on this "
+                "topic are counted, not logged): %s",
+                path, topic, log_time_ns, err,
+            )  # fmt: skip
+
+    def summary(self) -> str:
+        """One line: decoded and skipped counts, skipped per topic."""
+        line = f"{self.decoded} messages decoded, {self.total} undecodable"
+        if self.total:
+            line += " (" + ", ".join(f"{t} {n}" for t, n in self.by_topic().items()) + ")"
+        return line
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (``raspectloc info --check --json`` prints it as ``check``)."""
+        return {
+            "decoded": self.decoded,
+            "undecodable": self.total,
+            "by_topic": self.by_topic(),
+            "by_reason": [
+                {"topic": t, "reason": r, "count": n} for (t, r), n in sorted(self.counts.items())
+            ],
+            "messages": [
+                {"topic": s.topic, "log_time_ns": s.log_time_ns, "reason": s.reason,
+                 "detail": s.detail}
+                for s in self.listed
+            ],  # fmt: skip
+            "listed_all": len(self.listed) == self.total,
+        }
+
+
 def iter_messages(
-    path: str | Path, keys: Iterable[str] | None = None, *, allow_damaged: bool = False
+    path: str | Path,
+    keys: Iterable[str] | None = None,
+    *,
+    allow_damaged: bool = False,
+    skipped: SkippedMessages | None = None,
 ) -> Iterator[DecodedMessage]:
     """Decoded messages of ``path`` in log-time order (see :func:`iter_raw` for ``keys`` and
-    damage). A payload that fails to decode raises ``RecordingError`` naming topic and time."""
+    damage: a damaged file still raises at the damage unless ``allow_damaged``).
+
+    A message whose payload does not decode (or whose encoding names no type this build reads)
+    is skipped, counted in ``skipped`` (a :class:`SkippedMessages`; None = counted only in the
+    log) and the read goes on. Body fields unknown to this build are ignored, for every type
+    (reading a recorded request is not obeying it).
+    """
+    skipped = skipped if skipped is not None else SkippedMessages(max_listed=0)
+    before = skipped.total
     for raw in iter_raw(path, keys, allow_damaged=allow_damaged):
         try:
-            msg = codec.decode(raw.data, codec.type_for_encoding(raw.encoding))
+            msg = codec.decode(raw.data, codec.type_for_encoding(raw.encoding), unknown="ignore")
         except CodecError as err:
-            raise RecordingError(
-                f"{path}: {raw.topic} message at log time {raw.log_time_ns} ns: {err}"
-            ) from err
+            skipped.add(path, raw.topic, raw.log_time_ns, err)
+            continue
+        skipped.decoded += 1
         yield DecodedMessage(raw.topic, raw.log_time_ns, msg)
+    if skipped.total > before:
+        log.warning("%s: skipped %d undecodable messages", path, skipped.total - before)
 
 
 def split_paths(path: str | Path) -> list[Path]:

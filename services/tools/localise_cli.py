@@ -203,6 +203,14 @@ def _run_recording(args: argparse.Namespace, grid_map: MaterialMap) -> int:
         ate = result.report["metrics"]["ate"]["translation_m"]
         line += f"; ATE rmse {ate['rmse']:.4f} m, final {result.report['final_error_m']:.4f} m"
     print(line)
+    skipped = result.report.get("skipped_messages", {})
+    if skipped.get("undecodable"):
+        per_topic = ", ".join(f"{t} {n}" for t, n in skipped["by_topic"].items())
+        print(
+            f"skipped {skipped['undecodable']} undecodable messages ({per_topic}); "
+            f"`raspectloc info --check {args.recording}` lists them",
+            file=sys.stderr,
+        )
     return 0
 
 

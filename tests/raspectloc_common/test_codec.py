@@ -357,13 +357,21 @@ def test_specific_rejections(path, value, pattern):
 
 
 def test_missing_and_unknown_fields_are_named():
+    # Unknown fields are ignored on data (test_codec_evolution.py), so only the missing one is
+    # named; where they are refused (a request, or unknown="reject") both are.
     wire = _wire(m.Clock(sim_time_ns=1))
     wire["body"]["extra"] = 1
     del wire["body"]["sim_time_ns"]
+    with pytest.raises(CodecError, match=r"^Clock.body: missing fields \['sim_time_ns'\]$"):
+        codec.decode(_pack(wire))
     with pytest.raises(
         CodecError,
         match=r"Clock.body: missing fields \['sim_time_ns'\], unknown fields \['extra'\]",
     ):
+        codec.decode(_pack(wire), unknown="reject")
+    wire = _wire(m.ReplayControlRequest(command="step", count=2))
+    wire["body"]["extra"] = 1
+    with pytest.raises(CodecError, match=r"^ReplayControlRequest.body: unknown fields \['extra'\]$"):
         codec.decode(_pack(wire))
     with pytest.raises(
         CodecError, match="payload: expected a map with keys type, header, body, got list"

@@ -226,8 +226,11 @@ def test_unknown_encodings_are_kept_without_schema(tmp_path):
     with RecordingWriter(path) as w:
         w.write("raw", "text/plain", b"hello", 5, 5)
     assert list(rec.iter_raw(path)) == [rec.RecordedMessage("raw", "text/plain", 5, 5, b"hello")]
-    with pytest.raises(RecordingError, match="raw message at log time 5 ns"):
-        list(rec.iter_messages(path))
+    skipped = rec.SkippedMessages()
+    assert list(rec.iter_messages(path, skipped=skipped)) == []  # skipped, not fatal
+    reason = "encoding: expected application/msgpack;raspectloc.<Type>/<version>"
+    assert skipped.counts == {("raw", reason): 1}
+    assert skipped.listed[0].topic == "raw" and skipped.listed[0].log_time_ns == 5
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,11 @@ checked locally to be one the receiver must reject (a mutation that still decode
 again), and is published reliably with CongestionControl.BLOCK, so every one is delivered and
 the counts are exact: each service's rejected counters must grow by exactly what was sent to
 its keys. Nothing may crash, restart or stall, and the pose must stay converged.
+
+A body field the codec does not know is not invalid (docs/data-evolution.md: a newer writer's
+field is ignored, except on requests), so no category adds one; a mutation that happens to
+leave only such a change decodes and is drawn again like any other still-valid mutation
+(``test_the_fuzzers_payloads_are_ones_the_receivers_reject`` checks this without a deployment).
 """
 
 from __future__ import annotations
@@ -172,6 +177,30 @@ def recorder_rejects(key: str, encoding: str, data: bytes) -> bool:
         return True
     expected = keys.DATA_TYPES.get(key)
     return expected is not None and cls is not expected
+
+
+def test_the_fuzzers_payloads_are_ones_the_receivers_reject():
+    # Fast (no deployment): every category of every type yields payloads the codec rejects
+    # (with the rule that unknown body fields are ignored on data, refused on requests), and
+    # an added unknown field alone is indeed not a rejection on data, so the exact counts of
+    # the run above never count one.
+    fuzzer = Fuzzer(SEED)
+    for cls in m.MESSAGE_TYPES.values():
+        for category in CATEGORIES:
+            n = 1 if category == "oversized" else 25
+            if category == "oversized" and cls.MAX_BYTES > 1024 * 1024:
+                continue  # the big types' oversized payloads are slow to draw; same code path
+            for _ in range(n):
+                encoding, data = fuzzer.payload(cls, category)
+                assert rejected_by(cls, encoding, data), (cls, category)
+        wire = msgpack.unpackb(fuzzer.encoded[cls], raw=False)
+        wire["body"]["field_from_a_newer_writer"] = 1
+        extra = msgpack.packb(wire, use_bin_type=True)
+        assert rejected_by(cls, cls.ENCODING, extra) is (cls in codec.MUST_UNDERSTAND), cls
+        key = next((k for k, t in keys.DATA_TYPES.items() if t is cls), None)
+        if key is not None:
+            assert not recorder_rejects(key, cls.ENCODING, extra), key
+    assert fuzzer.redrawn < 0.2 * 25 * len(CATEGORIES) * len(m.MESSAGE_TYPES)
 
 
 def plan(rng: np.random.Generator, n: int) -> list[tuple[str, str]]:

@@ -37,7 +37,7 @@ class Rig:
 
     def __init__(self, name: str, monkeypatch) -> None:
         self.name = name
-        common = {"integration_time_s": 0.005, "readings_per_scan": 4, "call_margin_s": 1.0,
+        common = {"integration_time_s": 0.005, "readings_per_scan": 4, "call_margin_s": 5.0,
                   "reconnect_s": 0.05, "consumer_timeout_s": 0.5, "arm_laser_at_start": True,
                   "dark_every_s": 600.0}  # fmt: skip
         if name == "wasatch":
@@ -64,7 +64,12 @@ class Rig:
         return self.gpio["values"].get(ENABLE_LINE) == 1
 
     def fail_next(self) -> None:
-        self.device.fail_next()
+        if self.name == "wasatch":
+            # The acquire command (a control transfer: wasatch retries and swallows a failed
+            # bulk read, but raises on a failed command).
+            self.device.fail_next(bRequest=0xAD)
+        else:
+            self.device.fail_next()
 
     def driver(self):
         from raspectloc_common.config import from_mapping
