@@ -180,6 +180,9 @@ def test_ros2_laser_scans_feed_the_range_model_through_the_relay(
                 )  # fmt: skip
                 node.publish("/scan", "sensor_msgs/msg/LaserScan", scan)
                 k += 1
+            # Odometry and lidar go through the relay, the scan straight: let the relay catch up.
+            assert wait_for(lambda j=j, k=k: source.counters()["odom_published"] >= j
+                            and source.counters()["scan_published"] >= k, 10.0)  # fmt: skip
             router.publish(keys.PROBE_SCAN, _scan_message(built, i), block=True)
         assert wait_for(lambda: service.counts["scans_processed"] == len(built), 30.0)
         c = service._diagnostic_counters()

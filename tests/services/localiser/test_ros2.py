@@ -132,6 +132,10 @@ def test_a_ros2_fed_localiser_matches_the_offline_engine_and_speaks_rmw_zenoh(
                 node.publish("/odom", "nav_msgs/msg/Odometry",
                              ros.odometry(s_to_ns(odom.stamps[j]), *built.odometry.poses[j]))
                 j += 1
+            # The scan goes straight to the localiser, the odometry through the relay: wait
+            # until the relay has passed it on, or a loaded machine could deliver the scan
+            # seconds ahead of its odometry (then refused as from the future).
+            assert wait_for(lambda j=j: source.counters()["odom_published"] >= j, 10.0)
             router.publish(keys.PROBE_SCAN, _scan_message(built, i), block=True)
         while j < len(odom):
             node.publish("/odom", "nav_msgs/msg/Odometry",
