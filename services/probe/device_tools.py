@@ -23,7 +23,7 @@ import numpy as np
 from raspectloc_common.config import from_mapping
 from raspectloc_common.errors import ConfigError, DriverError
 from services.probe.laser import IntegratedLaser
-from services.probe.spectrometer import DeviceEntry, Spectrometer, raman_shift_cm1
+from services.probe.spectrometer import DeviceEntry, Spectrometer, pixel_shifts
 
 log = logging.getLogger(__name__)
 
@@ -90,12 +90,8 @@ def check_instrument(
     report: dict[str, Any] = {"driver": name}
     try:
         info = spec.info
-        nm = laser_nm or getattr(spec, "configured_laser_nm", None) or info.laser_nm
-        if info.wavenumbers_cm1 is not None and laser_nm is None:
-            shift = np.asarray(info.wavenumbers_cm1, dtype=float)
-        elif nm is not None:
-            shift = raman_shift_cm1(info.wavelengths_nm, nm)
-        else:
+        shift, nm = pixel_shifts(spec, laser_nm)
+        if shift is None:
             raise ConfigError(f"{info.model} {info.serial} does not know its laser: give --laser-nm")
         laser = IntegratedLaser(spec, 0.0) if info.has_laser else None
         if laser is not None:

@@ -15,12 +15,57 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import ProbeScan
+from raspectloc_common.spectra import SpectralAxis
 
 
 def to_ns(seconds: Any) -> np.ndarray:
     """Stamps [s] -> int64 [ns] by rounding to nearest (the bus's time unit)."""
     return np.rint(np.asarray(seconds, dtype=np.float64) * 1e9).astype(np.int64)
+
+
+def configured_axis(axis_map: str, axis: tuple[float, float, int] | None) -> SpectralAxis | None:
+    """The axis a driver resamples onto: ``axis_map``'s (a map folder), else ``axis`` [start
+    cm^-1, stop cm^-1, n], else None (the instrument's own)."""
+    if axis_map:
+        from raspectloc_common.material_map import MaterialMap
+
+        return MaterialMap.load(axis_map).axis
+    if axis is not None:
+        return SpectralAxis.linear(axis[0], axis[1], int(axis[2]))
+    return None
+
+
+@dataclass(frozen=True)
+class InstrumentAxis:
+    """An instrument's pixels ordered by Raman shift, and the axis readings are resampled to.
+
+    order : (pixels,) pixel indices in increasing Raman shift; native : the shifts in that
+    order; target : the configured axis (or native).
+    """
+
+    order: np.ndarray
+    native: SpectralAxis
+    target: SpectralAxis
+
+    @classmethod
+    def of(cls, shift_cm1: Any, target: SpectralAxis | None, who: str) -> InstrumentAxis:
+        """From each pixel's Raman shift; DriverError (naming ``who``) when the shifts are not
+        monotonic or ``target`` lies outside them (by more than one pixel)."""
+        shift = np.asarray(shift_cm1, dtype=np.float64)
+        order = np.argsort(shift)
+        if np.any(np.diff(shift[order]) <= 0):
+            raise DriverError(f"{who}: calibration gives a non-monotonic Raman shift")
+        native = SpectralAxis(shift[order])
+        target = target or native
+        tol = float(np.max(np.diff(native.wavenumbers)))
+        if target.min < native.min - tol or target.max > native.max + tol:
+            raise DriverError(
+                f"axis {target.min:g}..{target.max:g} cm^-1 lies outside the instrument's "
+                f"{native.min:g}..{native.max:g} cm^-1"
+            )
+        return cls(order, native, target)
 
 
 @dataclass(frozen=True)

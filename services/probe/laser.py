@@ -299,17 +299,7 @@ class SerialLaser:
         return self._power
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self.enable(False)
-        except DriverError as err:
-            log.error("laser off at close: %s", err)
-        try:
-            self._port.close()
-        except Exception as err:
-            log.debug("laser port close: %s", err)
+        _off_then_release(self, self._port.close)
 
 
 class GpioLaser:
@@ -372,17 +362,22 @@ class GpioLaser:
         return self._power
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self.enable(False)
-        except DriverError as err:
-            log.error("laser off at close: %s", err)
-        try:
-            self._request.release()
-        except Exception as err:
-            log.debug("gpio release: %s", err)
+        _off_then_release(self, self._request.release)
+
+
+def _off_then_release(laser: Any, release: Any) -> None:
+    """A laser control's close: off (confirmed; logged if not), then its port released; once."""
+    if laser._closed:
+        return
+    laser._closed = True
+    try:
+        laser.enable(False)
+    except DriverError as err:
+        log.error("laser off at close: %s", err)
+    try:
+        release()
+    except Exception as err:  # an unplugged port
+        log.debug("%s laser release: %s", laser.name, err)
 
 
 def open_laser(params: LaserParams, spectrometer: Any = None, transport: Any = None) -> LaserControl:

@@ -50,7 +50,13 @@ from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import Header, ProbeScan
 from raspectloc_common.spectra import SpectralAxis, resample
 from services.probe import serial_protocol as sp
-from services.probe.driver_api import DriverContext, ProbeSettings, ScanChunk
+from services.probe.driver_api import (
+    DriverContext,
+    InstrumentAxis,
+    ProbeSettings,
+    ScanChunk,
+    configured_axis,
+)
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +199,7 @@ class SerialProbeDriver:
         self._per_reading = context.per_reading
         self._clock_ns = clock
         self._open_port = open_port or self._pyserial_open
-        self._target = self._configured_axis(params)
+        self._target = configured_axis(params.axis_map, params.axis)
         self._settings = ProbeSettings(params.integration_time_s, params.laser_power_mw)
         self.clock = ClockAligner(params.clock_window)
         self.decoder = sp.FrameDecoder()
@@ -215,7 +221,6 @@ class SerialProbeDriver:
         self._reading_in_scan = 0
         self._arm_pending = params.arm_laser_at_start
         self._axis: SpectralAxis | None = None
-        self._native = np.zeros(0)
         self._thread = threading.Thread(target=self._run, name="serial-probe", daemon=True)
         self._thread.start()
 
@@ -609,29 +614,8 @@ class SerialProbeDriver:
 
     def _setup_axis(self, info: sp.Info) -> None:
         shift = raman_shift(info.coeffs, info.excitation_nm, info.pixel_count)
-        order = np.argsort(shift)
-        if np.any(np.diff(shift[order]) <= 0):
-            raise DriverError(f"{self.probe_id}: calibration gives a non-monotonic Raman shift")
-        self._order, self._native = order, shift[order]
-        self._native_axis = SpectralAxis(self._native)
-        target = self._target or SpectralAxis(self._native)
-        tol = float(np.max(np.diff(self._native)))
-        if target.min < self._native[0] - tol or target.max > self._native[-1] + tol:
-            raise DriverError(
-                f"axis {target.min:g}..{target.max:g} cm^-1 lies outside the instrument's "
-                f"{self._native[0]:g}..{self._native[-1]:g} cm^-1"
-            )
-        self._axis = target
-
-    @staticmethod
-    def _configured_axis(params: SerialProbeParams) -> SpectralAxis | None:
-        if params.axis_map:
-            from raspectloc_common.material_map import MaterialMap
-
-            return MaterialMap.load(params.axis_map).axis
-        if params.axis is not None:
-            return SpectralAxis.linear(params.axis[0], params.axis[1], int(params.axis[2]))
-        return None
+        axis = InstrumentAxis.of(shift, self._target, self.probe_id)
+        self._order, self._native_axis, self._axis = axis.order, axis.native, axis.target
 
     def _reading(self, s: sp.Spectrum) -> tuple:
         assert self._axis is not None

@@ -22,13 +22,31 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["DeviceEntry", "RawReading", "Spectrometer", "SpectrometerInfo", "raman_shift_cm1"]
+__all__ = ["DeviceEntry", "RawReading", "Spectrometer", "SpectrometerInfo", "pixel_shifts",
+           "raman_shift_cm1"]  # fmt: skip
 
 
 def raman_shift_cm1(wavelengths_nm: np.ndarray, laser_nm: float) -> np.ndarray:
     """Raman shift [cm^-1] of each pixel: 1e7 / laser_nm - 1e7 / wavelength_nm."""
     wl = np.asarray(wavelengths_nm, dtype=np.float64)
     return 1e7 / float(laser_nm) - 1e7 / wl
+
+
+def pixel_shifts(spec: Spectrometer, laser_nm: float | None = None
+                 ) -> tuple[np.ndarray | None, float | None]:  # fmt: skip
+    """(Raman shift of each pixel [cm^-1], the laser wavelength [nm]) of an opened instrument.
+
+    The instrument's own wavenumbers unless ``laser_nm`` is given; otherwise its wavelengths at
+    ``laser_nm``, else the backend's configured wavelength (Ocean: its device section), else the
+    instrument's own (Wasatch EEPROM). (None, None) when no wavelength is known.
+    """
+    info = spec.info
+    nm = laser_nm or getattr(spec, "configured_laser_nm", None) or info.laser_nm
+    if info.wavenumbers_cm1 is not None and laser_nm is None:
+        return np.asarray(info.wavenumbers_cm1, dtype=np.float64), nm
+    if nm is None:
+        return None, None
+    return raman_shift_cm1(info.wavelengths_nm, nm), nm
 
 
 @dataclass(frozen=True)

@@ -50,10 +50,16 @@ import numpy as np
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import Header, ProbeScan
 from raspectloc_common.spectra import SpectralAxis, resample
-from services.probe.driver_api import DriverContext, ProbeSettings, ScanChunk
+from services.probe.driver_api import (
+    DriverContext,
+    InstrumentAxis,
+    ProbeSettings,
+    ScanChunk,
+    configured_axis,
+)
 from services.probe.laser import LaserControl, LaserParams, open_laser
 from services.probe.pointing import Pointing, PointingParams, open_pointing
-from services.probe.spectrometer import RawReading, Spectrometer, raman_shift_cm1
+from services.probe.spectrometer import RawReading, Spectrometer, pixel_shifts
 
 log = logging.getLogger(__name__)
 
@@ -148,7 +154,7 @@ class SpectrometerProbeDriver:
         self._spec: Spectrometer | None = None
         self._laser: LaserControl | None = None
         self._pointing: Pointing | None = None
-        self._target = self._configured_axis(params)
+        self._target = configured_axis(params.axis_map, params.axis)
         self._axis: SpectralAxis | None = None
         self._native: SpectralAxis | None = None
         self._order = np.zeros(0, dtype=np.int64)
@@ -349,38 +355,12 @@ class SpectrometerProbeDriver:
                  self._native.max, self._laser.name)  # fmt: skip
 
     def _setup_axis(self) -> None:
-        info = self.info
-        if info.wavenumbers_cm1 is not None and self.params.laser_nm is None:
-            shift = np.asarray(info.wavenumbers_cm1, dtype=np.float64)
-        else:
-            # The driver's setting, else the backend's configured one (Ocean: its device
-            # section), else the instrument's own (Wasatch EEPROM).
-            laser_nm = (self.params.laser_nm or getattr(self._spec, "configured_laser_nm", None)
-                        or info.laser_nm)  # fmt: skip
-            if laser_nm is None:
-                raise DriverError(f"{self.probe_id}: {info.model} {info.serial} does not know its "
-                                  "laser wavelength: set laser_nm")  # fmt: skip
-            shift = raman_shift_cm1(info.wavelengths_nm, laser_nm)
-        order = np.argsort(shift)
-        if np.any(np.diff(shift[order]) <= 0):
-            raise DriverError(f"{self.probe_id}: the calibration gives a non-monotonic Raman shift")
-        self._order, self._native = order, SpectralAxis(shift[order])
-        target = self._target or self._native
-        tol = float(np.max(np.diff(self._native.wavenumbers)))
-        if target.min < self._native.min - tol or target.max > self._native.max + tol:
-            raise DriverError(f"axis {target.min:g}..{target.max:g} cm^-1 lies outside the "
-                              f"instrument's {self._native.min:g}..{self._native.max:g} cm^-1")  # fmt: skip
-        self._axis = target
-
-    @staticmethod
-    def _configured_axis(params: SpectrometerDriverParams) -> SpectralAxis | None:
-        if params.axis_map:
-            from raspectloc_common.material_map import MaterialMap
-
-            return MaterialMap.load(params.axis_map).axis
-        if params.axis is not None:
-            return SpectralAxis.linear(params.axis[0], params.axis[1], int(params.axis[2]))
-        return None
+        shift, _laser_nm = pixel_shifts(self._spec, self.params.laser_nm)
+        if shift is None:
+            raise DriverError(f"{self.probe_id}: {self.info.model} {self.info.serial} does not "
+                              "know its laser wavelength: set laser_nm")  # fmt: skip
+        axis = InstrumentAxis.of(shift, self._target, self.probe_id)
+        self._order, self._native, self._axis = axis.order, axis.native, axis.target
 
     def _apply(self, new: ProbeSettings) -> ProbeSettings:
         old = self._settings
