@@ -14,7 +14,9 @@ around the recorded truth, or --init global). --recording BAGDIR reads a rosbag2
 instead (`raspectloc export rosbag2`, or a bag from ROS 2 tools): topics are chosen by type
 (nav_msgs/Odometry, raspectloc_msgs/RamanScan, sensor_msgs/LaserScan with the filter's
 lidar_mount; geometry_msgs/PoseStamped on /sim/truth for scoring), frames as the messages name
-them. --map is needed for a bag too: its /map occupancy grid carries no materials.
+them. Without --map, an MCAP recording's own map is used (the map.tar that `raspectloc record
+--map` attaches; the summary and the report say which map ran); a bag needs --map: its /map
+occupancy grid carries no materials.
 
 Example (the paper's setting, materials only):
   raspectloc localise --map maps/cvssp --truth tour0.tum --preset paper --seed 0 \\
@@ -44,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument(
         "--map", type=Path,
-        help="material map folder: what the filter believes (required, also with a rosbag2 bag)",
+        help="material map folder: what the filter believes (required with --truth and with a "
+        "rosbag2 bag; with an MCAP recording, default: the map attached to it)",
     )  # fmt: skip
     parser.add_argument(
         "--world", type=Path,
@@ -135,12 +138,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--particles: must be a positive count, got {args.particles}")
     if args.seed < 0:
         raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
-    _check_map_given(args)
-    grid_map = MaterialMap.load(args.map)
+    grid_map, map_source = _load_map(args)
     if args.recording is not None:
         if args.world is not None:
             raise ConfigError("--world: only with --truth (a recording already holds its readings)")
-        return _run_recording(args, grid_map)
+        return _run_recording(args, grid_map, map_source)
     truth = read_tum(args.truth)
     check_truth(truth, grid_map, str(args.truth))
     world = None
@@ -174,19 +176,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_map_given(args: argparse.Namespace) -> None:
-    """--map is required; said in so many words for a bag, whose /map looks like a map."""
+def _load_map(args: argparse.Namespace) -> tuple[MaterialMap, str]:
+    """The map the filter believes and where it came from: --map, else an MCAP recording's
+    attached map.tar; --map is required otherwise (said in so many words for a bag, whose /map
+    looks like a map but carries no materials)."""
     if args.map is not None:
-        return
+        return MaterialMap.load(args.map), str(args.map)
     if args.recording is not None and args.recording.is_dir():
         raise ConfigError(
             f"--map: required with the rosbag2 bag {args.recording} (its /map occupancy grid "
             "carries no materials): give the material map folder, e.g. --map maps/hotel"
         )
-    raise ConfigError("--map: required (the material map folder the filter believes)")
+    if args.recording is None:
+        raise ConfigError(
+            "--map: required with --truth (the material map folder the filter believes)"
+        )
+    from raspectloc_common.rosbag2 import MAP_ATTACHMENT, attached_map
+
+    if not args.recording.is_file():
+        raise ConfigError(f"--recording: no such file: {args.recording}")
+    grid_map = attached_map(args.recording)
+    if grid_map is None:
+        raise ConfigError(
+            f"--map: required: {args.recording} carries no {MAP_ATTACHMENT} (record with "
+            "`raspectloc record --map DIR` to attach one), give the material map folder"
+        )
+    return grid_map, f"{args.recording}:{MAP_ATTACHMENT}"
 
 
-def _run_recording(args: argparse.Namespace, grid_map: MaterialMap) -> int:
+def _run_recording(args: argparse.Namespace, grid_map: MaterialMap, map_source: str) -> int:
     from raspectloc_common.experiment import InitialPose, filter_params_for, run_recording
     from raspectloc_common.sim.presets import load_preset
 
@@ -196,8 +214,10 @@ def _run_recording(args: argparse.Namespace, grid_map: MaterialMap) -> int:
     with progress_reporter("localising", enabled=not args.quiet) as progress:
         result = run_recording(args.recording, grid_map, params, preprocessing, init, args.seed,
                                args.init_pose, progress)  # fmt: skip
+    result.report["map"] = map_source  # not the temporary folder an attached map unpacked to
     _write_outputs(args, result)
     timing = result.report["timing"]
+    print(f"map: {map_source}")
     line = f"updates {result.report['updates']} from {result.report['scans']} scans; filter {timing['filter_wall_s']:.2f} s"
     if "metrics" in result.report:
         ate = result.report["metrics"]["ate"]["translation_m"]

@@ -39,8 +39,10 @@ from tests.services.netns import NetnsPair, unavailable_reason
 
 CUT_S = 10.0
 """How long the link is down [s] (the issue's figure)."""
-CUT_AFTER_S = 10.0
-"""Wall time from the start of the drive to the cut [s] (the localiser has converged)."""
+CUT_AFTER_S = 6.0
+"""Wall time from the start of the drive to the cut [s]: the localiser has converged by then
+(from truth_offset, sigma 0.3), and the route (31 s of wall time) leaves 15 s after the restore
+to converge again (with 11 s a loaded CI run once ended still converging, at 0.56 m)."""
 PIDS_AFTER_S = 6.0
 """When, after the restore, the services' pids are checked to be the ones started [s]."""
 SPEED = 2.0

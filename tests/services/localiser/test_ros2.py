@@ -222,7 +222,10 @@ def test_a_ros2_fed_localiser_matches_the_offline_engine_and_speaks_rmw_zenoh(
         reader = get_typestore(Stores.ROS2_JAZZY)
         reader.register(get_types_from_msg(RAMAN_SCAN_MSG, RAMAN_SCAN))
         first = reader.deserialize_cdr(raman[0].payload, RAMAN_SCAN)
-        np.testing.assert_array_equal(first.stamps_ns, _scan_message(built, 0).stamps_ns)
+        # The first to arrive need not be scan 0 (best effort: lost while routes settle).
+        sent_scans = [_scan_message(built, i) for i in range(len(built))]
+        (i,) = [i for i, m in enumerate(sent_scans) if m.stamps_ns[0] == first.stamps_ns[0]]
+        np.testing.assert_array_equal(first.stamps_ns, sent_scans[i].stamps_ns)
 
         # Graph: our node and endpoint tokens parse as rmw_zenoh's.
         with node.lock:

@@ -124,3 +124,46 @@ def test_a_damaged_recording_exports_with_exit_1(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"recording damaged: {cut}: " in out and "messages recovered before it" in out
     assert (tmp_path / "b" / "metadata.yaml").is_file()
+
+
+def _with_attached_map(tmp_path: Path) -> Path:
+    """The 0.1.0 fixture rewritten with the hotel map attached as the recorder attaches it."""
+    from raspectloc_common.recording import RecordingWriter, iter_raw
+    from services.recorder.service import RecorderParams, attachments_for
+
+    out = tmp_path / "with_map.mcap"
+    with RecordingWriter(out, attachments=attachments_for(RecorderParams(map=str(HOTEL)))) as w:
+        for m in iter_raw(FIXTURE):
+            w.write(m.topic, m.encoding, m.data, m.log_time_ns, m.publish_time_ns)
+    return out
+
+
+def test_localise_over_a_recording_uses_its_attached_map_without_map(tmp_path, capsys):
+    recording = _with_attached_map(tmp_path)
+    assert main(_localise(recording, tmp_path / "given.tum")) == 0
+    given = capsys.readouterr().out
+    args = _localise(recording, tmp_path / "attached.tum", "--report", str(tmp_path / "r.json"))
+    args.remove("--map"), args.remove(str(HOTEL))
+    assert main(args) == 0
+    attached = capsys.readouterr().out
+    assert f"map: {HOTEL}" in given and f"map: {recording}:map.tar" in attached
+    assert (
+        given.split("\n", 1)[1].split("; filter")[0]
+        == attached.split("\n", 1)[1].split("; filter")[0]
+    )
+    np.testing.assert_array_equal(read_tum(tmp_path / "given.tum").poses,
+                                  read_tum(tmp_path / "attached.tum").poses)  # fmt: skip
+    import json
+
+    assert json.loads((tmp_path / "r.json").read_text())["map"] == f"{recording}:map.tar"
+
+
+def test_a_recording_without_attached_map_needs_map(capsys):
+    args = _localise(FIXTURE, Path("unused.tum"))
+    args.remove("--map"), args.remove(str(HOTEL))
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"raspectloc localise: error: --map: required: {FIXTURE} carries no map.tar (record "
+        "with `raspectloc record --map DIR` to attach one), give the material map folder"
+    )
