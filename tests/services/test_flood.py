@@ -1,4 +1,4 @@
-"""A scan flood (issue 7, item 4): 10 times the probe's nominal rate for 60 s.
+"""A scan flood (issue 7, item 4): 10 times the probe's nominal rate for 60 s (20 s in the suite).
 
 deploy/sim.yaml (no viewer, no recorder: it would write ~2 GB) at real-time pacing, the sim
 probe at its nominal 5 scans/s. The test is the flooder: for every real scan it publishes 9
@@ -41,8 +41,12 @@ PARTICLES = 20_000
 with the default 1,000 (6 ms) a quiet machine keeps up and nothing needs dropping."""
 NOMINAL_PERIOD_S = 0.2
 """The paper preset's scan period at speed 1 (5 scans/s)."""
-BEFORE_S, FLOOD_S, AFTER_S = 5.0, 60.0, 5.0
+BEFORE_S, AFTER_S = 5.0, 5.0
 """'before' starts 1 s after the first converged pose (the global start is slow and noisy)."""
+FLOOD_S = 60.0 if os.environ.get("RASPECTLOC_RELIABILITY_OUT") else 20.0
+"""The issue's minute when benchmarks/reliability.py runs the test for the report; 20 s in the
+suite, which is enough for the ring to drop, the latency to settle and the memory to be
+judged from 10 s on (the suite's time budget is 10 minutes for everything)."""
 P50_BOUND_S, P99_BOUND_S = 0.5, 2.0
 """During the flood. A scan waits at most for the update in progress and the one ahead of it
 in the ring (capacity 2): 3 updates of 20-40 ms when the machine is quiet (issue-4 report:
@@ -151,7 +155,7 @@ def _percentiles(lat: np.ndarray) -> dict[str, float]:
             "max_ms": round(float(lat.max()) * 1e3, 1)}  # fmt: skip
 
 
-def test_ten_times_the_scan_rate_for_a_minute(tmp_path, reliability_figures):
+def test_ten_times_the_scan_rate(tmp_path, reliability_figures):
     path, endpoint, root = _deployment(tmp_path)
     flood, stop = Flood(), threading.Event()
     sup = Supervisor(path, tmp_path / "run")
