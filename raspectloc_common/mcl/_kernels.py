@@ -6,6 +6,8 @@
 - ``gather_offset``: the panorama entry under each particle's beam.
 - ``sum_rows``: sum over readings r of ``table[r, category[i, r]]``: the log-likelihood (or sum
   of cubes) of a categorical sensor model.
+- ``sum_field_at_end_points``: sum over readings of a per-cell field at each reading's end
+  point: the range likelihood field's whole update for one particle, in one pass.
 - ``sum_panorama_simultaneous``: the same sum with the categories read straight from the
   panorama for readings that share the particle's pose (a full sweep), without building the
   (N, R) category array.
@@ -134,9 +136,14 @@ if numba is not None:
         table (R, M + 1) with column 0 for "no material".
         """
         n, r_count, bins = slots.shape[0], bearings.shape[0], panorama.shape[1]
-        # Bin positions, shifted by two turns so that every sum below is positive (yaw and
-        # bearing each lie within one turn), which keeps the rounding and modulo cheap.
-        bearing_pos = bearings / bin_width + 2.0 * bins
+        # Bin positions reduced to [0, bins) once per bearing and once per particle, the
+        # bearings' shifted by half a bin, so that the nearest bin of their sum is int() of it
+        # less at most two turns: no rounding call and no integer modulo per beam (a third
+        # of the kernel's time; ties at exactly half a bin round up instead of to even).
+        bearing_pos = np.empty(r_count)
+        for r in range(r_count):
+            v = bearings[r] / bin_width
+            bearing_pos[r] = v - bins * math.floor(v / bins) + 0.5
         out = np.zeros(n)
         for i in numba.prange(n):  # particles are independent: both cores
             s = slots[i]
@@ -146,10 +153,40 @@ if numba is not None:
                     acc += table[r, 0]
             else:
                 yaw_pos = yaws[i] / bin_width
+                yaw_pos -= bins * math.floor(yaw_pos / bins)
                 row = panorama[s]
                 for r in range(r_count):
-                    b = int(np.rint(yaw_pos + bearing_pos[r])) % bins
+                    b = int(yaw_pos + bearing_pos[r])
+                    if b >= bins:
+                        b -= bins
+                        if b >= bins:
+                            b -= bins
                     acc += table[r, row[b] + 1]
+            out[i] = acc
+        return out
+
+    @numba.njit(cache=True, parallel=True)
+    def sum_field_at_end_points(field, origin_x, origin_y, resolution, poses, ends, outside):
+        """out[i] = sum_r field at pose i ⊕ ends[r]; ``outside`` for end points off the grid.
+
+        field (H, W) sampled per cell; poses (N, 3); ends (R, 2): each reading's end point in
+        the particle's frame, so no trigonometry per (particle, reading), and no (N, R) array.
+        """
+        h, w = field.shape
+        n, r_count = poses.shape[0], ends.shape[0]
+        out = np.empty(n)
+        for i in numba.prange(n):
+            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            acc = 0.0
+            for r in range(r_count):
+                ex, ey = ends[r, 0], ends[r, 1]
+                col = int(math.floor((x + c * ex - s * ey - origin_x) / resolution))
+                row = int(math.floor((y + s * ex + c * ey - origin_y) / resolution))
+                if col < 0 or row < 0 or col >= w or row >= h:
+                    acc += outside
+                else:
+                    acc += field[row, col]
             out[i] = acc
         return out
 

@@ -53,7 +53,7 @@ from raspectloc_common.mcl.sensors import (
     RangeLikelihoodFieldModel,
     ScanGeometry,
 )
-from raspectloc_common.mcl.weighting import combine, combine_categorical
+from raspectloc_common.mcl.weighting import combine, combine_categorical, finish, reading_terms
 from raspectloc_common.similarity import Similarity
 from raspectloc_common.spectra import Preprocessor
 
@@ -393,10 +393,9 @@ class MaterialMcl:
         log_lik = self._probe_log_likelihood(poses, obs, with_range=not lidar)
         if ranges is not None:
             geometry = ScanGeometry(poses, ranges, self.lidar_cache)
-            log_lik = log_lik + combine(
-                self.lidar_range_model.probabilities(geometry), None, p.eps_range, 0.0,
-                p.combination, p.lidar_reading_temperature, p.fusion,
-            )  # fmt: skip
+            log_lik = log_lik + self._range_log_likelihood(
+                self.lidar_range_model, geometry, p.lidar_reading_temperature
+            )
         # A particle inside an obstacle or off the map cannot be the robot.
         free = self.map.is_free_at(poses[:, :2])
         return np.where(free, log_lik, log_lik - 50.0)
@@ -409,6 +408,8 @@ class MaterialMcl:
         range_model = self.range_model if with_range else None
         if range_model is None and self.material_model is None:
             return np.zeros(poses.shape[0])
+        if self.material_model is None:
+            return self._range_log_likelihood(range_model, geometry, p.reading_temperature)
         if range_model is None and isinstance(self.material_model, MaterialBeamModel):
             # Materials only with the beam or label model: a categorical model, the fast path.
             model = self.material_model
@@ -435,6 +436,22 @@ class MaterialMcl:
                 p.fusion,
             )
         return log_lik
+
+    def _range_log_likelihood(
+        self, model, geometry: ScanGeometry, temperature: float
+    ) -> np.ndarray:
+        """Log-weights (N,) of a range model alone: the likelihood field's compiled sum over
+        readings where it has one, else ``combine`` of its (N, R) probabilities."""
+        p = self.params
+        if isinstance(model, RangeLikelihoodFieldModel):
+            key = (p.eps_range, p.combination, p.fusion)
+            sums = model.summed(geometry, lambda prob: reading_terms(prob, *key), key)
+            if sums is not None:
+                return finish(sums, p.combination, temperature)
+        return combine(
+            model.probabilities(geometry), None, p.eps_range, 0.0, p.combination, temperature,
+            p.fusion,
+        )  # fmt: skip
 
     def _anneal(self, obs: Observation, stamp: float, ranges: Observation | None) -> UpdateResult:
         p = self.params

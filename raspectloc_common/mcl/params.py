@@ -247,7 +247,9 @@ class FilterParams:
     @property
     def lidar_reading_temperature(self) -> float:
         """The tempered product's exponent per lidar beam."""
-        return self.reading_temperature if self.lidar_temperature is None else self.lidar_temperature
+        return (
+            self.reading_temperature if self.lidar_temperature is None else self.lidar_temperature
+        )
 
     @property
     def uses_range(self) -> bool:

@@ -41,6 +41,7 @@ across materials.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -175,12 +176,46 @@ class RangeLikelihoodFieldModel:
         self._field = (
             z_hit * np.exp(-0.5 * (d / params.sigma_hit) ** 2) / (params.sigma_hit * _SQRT_2PI)
         )
+        self._terms: dict[Hashable, tuple[np.ndarray, float]] = {}
 
     def probabilities(self, geometry: ScanGeometry) -> np.ndarray:
         ranges = geometry.obs.ranges
         usable = np.isfinite(ranges) & (ranges < self.max_range)
         hit = geometry.field_at_end_points(self._field, outside=0.0)
         return np.where(usable[None, :], hit + self._rand, 1.0)
+
+    def summed(
+        self, geometry: ScanGeometry, terms: Callable[[np.ndarray], np.ndarray], key: Hashable
+    ) -> np.ndarray | None:
+        """sum_r terms(P_ir) over the returned readings (N,), or None without numba.
+
+        The same sum as ``terms(probabilities(geometry)).sum(axis=1)``, in one compiled pass:
+        ``terms`` (a function of P alone, e.g. eps log P) is applied once to the field's cells
+        and kept under ``key``; each reading's end point is fixed in the particle's frame.
+        """
+        if not _compiled:
+            return None
+        from raspectloc_common.mcl._kernels import sum_field_at_end_points
+
+        obs = geometry.obs
+        usable = np.isfinite(obs.ranges) & (obs.ranges < self.max_range)
+        cached = self._terms.get(key)
+        if cached is None:
+            off_map, no_evidence = terms(np.array([self._rand, 1.0]))
+            cached = self._terms[key] = (terms(self._field + self._rand), off_map, no_evidence)
+        cells, outside, no_evidence = cached
+        offsets, bearings, z = obs.offsets[usable], obs.bearings[usable], obs.ranges[usable]
+        c, s = np.cos(offsets[:, 2] + bearings), np.sin(offsets[:, 2] + bearings)
+        ends = np.column_stack([offsets[:, 0] + z * c, offsets[:, 1] + z * s])
+        grid = self.map
+        sums = sum_field_at_end_points(
+            cells, grid.origin[0], grid.origin[1], grid.resolution,
+            np.ascontiguousarray(geometry.poses), ends, float(outside),
+        )  # fmt: skip
+        # Readings without a return count as P = 1: terms(1) is 0 for the tempered product of
+        # likelihoods, not for every fusion and combination (1 for the sum of cubes).
+        unusable = int(usable.size - usable.sum())
+        return sums + unusable * float(no_evidence) if unusable else sums
 
 
 def surface_distance(grid_map: MaterialMap) -> np.ndarray:

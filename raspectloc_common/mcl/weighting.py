@@ -84,6 +84,30 @@ def combine(
     )
 
 
+def reading_terms(
+    p: np.ndarray, eps: float, combination: str, fusion: str = "product"
+) -> np.ndarray:
+    """What ``combine`` sums over readings, for the likelihoods ``p`` of a lone model with
+    weight ``eps``: log p^eps (tempered product) or its cube (sum of cubes). Applied to a small
+    table (categories, cells) rather than to every (particle, reading) pair; ``finish`` turns
+    the sums into log-weights."""
+    log_p = fused_log(p, None, eps, 0.0, fusion)
+    if combination == "sum_of_cubes":
+        return np.exp(3.0 * log_p)
+    if combination == "tempered_product":
+        return log_p
+    raise ValueError(
+        f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
+    )
+
+
+def finish(sums: np.ndarray, combination: str, temperature: float) -> np.ndarray:
+    """Log-weights (N,) from per-particle sums of ``reading_terms``."""
+    if combination == "sum_of_cubes":
+        return np.log1p(sums)
+    return temperature * sums
+
+
 def combine_categorical(
     table: np.ndarray,
     summed: Callable[[np.ndarray], np.ndarray],
@@ -98,11 +122,4 @@ def combine_categorical(
     as ``combine(None, P, 0, eps, ...)``, but the non-linearity is applied to the small table
     once rather than to every (particle, beam) pair.
     """
-    log_table = fused_log(None, table, 0.0, eps, fusion)
-    if combination == "sum_of_cubes":
-        return np.log1p(summed(np.exp(3.0 * log_table)))
-    if combination == "tempered_product":
-        return summed(temperature * log_table)
-    raise ValueError(
-        f"combination: unknown {combination!r} (choose from {', '.join(COMBINATIONS)})"
-    )
+    return finish(summed(reading_terms(table, eps, combination, fusion)), combination, temperature)

@@ -150,6 +150,41 @@ def test_categorical_fast_path_equals_general_combination(room, combination):
     np.testing.assert_allclose(fast, general, rtol=1e-12)
 
 
+@pytest.mark.parametrize("fusion", ["product", "paper_sum"])
+@pytest.mark.parametrize("combination", ["tempered_product", "sum_of_cubes"])
+@pytest.mark.parametrize("simultaneous", [True, False], ids=["sweep", "rotating"])
+def test_range_likelihood_field_compiled_sum_equals_general_combination(
+    room, combination, fusion, simultaneous
+):
+    from raspectloc_common.mcl import _kernels
+    from raspectloc_common.mcl.weighting import finish, reading_terms
+
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    model = RangeLikelihoodFieldModel(room, RangeLikelihoodFieldModelParams(), 12.0)
+    rng = np.random.default_rng(5)
+    poses = np.column_stack(
+        [rng.uniform(0.2, 7.8, 300), rng.uniform(0.2, 5.8, 300), rng.uniform(-3, 3, 300)]
+    )
+    r = 40
+    obs = Observation(
+        # Rotating: each reading from its own sensor pose (motion during the sweep, a mount).
+        offsets=np.zeros((r, 3)) if simultaneous else rng.normal(0, [0.3, 0.1, 0.2], (r, 3)),
+        bearings=rng.uniform(-np.pi, np.pi, r),
+        # Some beyond the map's edge, one at max range, one without return: no evidence.
+        ranges=np.r_[rng.uniform(0.1, 9.0, r - 2), 12.0, np.nan],
+        has_spectrum=np.zeros(r, bool),
+        material_likelihood=np.zeros((r, 4)),
+    )
+    geo = ScanGeometry(poses, obs, PanoramaCache(room, 360, 12.0))
+    general = combine(model.probabilities(geo), None, 0.8, 0.0, combination, 0.3, fusion)
+    key = (0.8, combination, fusion)
+    sums = model.summed(geo, lambda prob: reading_terms(prob, *key), key)
+    np.testing.assert_allclose(finish(sums, combination, 0.3), general, rtol=1e-12, atol=1e-12)
+    # The per-cell terms are kept per key and used again, not recomputed per update.
+    assert model.summed(geo, lambda prob: 1 / 0, key) is not None
+
+
 def test_mixture_weights_checked():
     with pytest.raises(ValueError, match="mixture"):
         MaterialBeamModelParams(z_hit=-1.0)
