@@ -16,13 +16,14 @@ from PIL import Image
 
 from raspectloc_common.config import load_yaml
 from raspectloc_common.errors import ConfigError, MapError
+from raspectloc_common.library import LIBRARY_DIR, write_library
 from raspectloc_common.spectra import SpectralAxis
 
 log = logging.getLogger(__name__)
 
 MAP_YAML = "map.yaml"
 _YAML_KEYS = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh",
-              "mode", "width", "height", "materials", "spectra"}  # fmt: skip
+              "mode", "width", "height", "materials", "spectra", "library"}  # fmt: skip
 _WHITE = (255, 255, 255)
 
 
@@ -74,13 +75,39 @@ def _read_meta(path: Path) -> dict:
         raise MapError(
             f"{path}: fields 'free_thresh' ({free}) and 'occupied_thresh' ({occ}) need 0 <= free < occupied <= 1"
         )
-    for key in ("image", "materials", "spectra"):
-        value = meta.get(key, {"materials": "materials.yaml", "spectra": "spectra.csv"}.get(key))
+    defaults = {"materials": "materials.yaml", "spectra": "spectra.csv", "library": LIBRARY_DIR}
+    for key in ("image", "materials", "spectra", "library"):
+        value = meta.get(key, defaults.get(key))
         if not isinstance(value, str) or not value:
             raise MapError(f"{path}: field {key!r} must be a file name, got {value!r}")
         meta[key] = value
     return {**meta, "resolution": res, "origin": origin, "negate": int(negate),
             "occupied_thresh": occ, "free_thresh": free}  # fmt: skip
+
+
+def spectra_file(folder: Path) -> str:
+    """The old-form library file a map folder names (map.yaml ``spectra``, default spectra.csv)."""
+    meta = _read_yaml(folder / MAP_YAML) if (folder / MAP_YAML).is_file() else {}
+    value = meta.get("spectra", "spectra.csv") if isinstance(meta, dict) else "spectra.csv"
+    return value if isinstance(value, str) and value else "spectra.csv"
+
+
+def read_folder_library(folder: Path, meta: dict | None = None):
+    """A map folder's library, either form -> (axis, spectra (M, n), names, SpectralLibrary or
+    None). ``<folder>/library/`` (map.yaml ``library``) wins over the old single spectra file."""
+    from raspectloc_common.library import is_library, read_library
+
+    if meta is None:
+        meta = _read_meta(folder / MAP_YAML)
+    lib_dir = folder / meta["library"]
+    if is_library(lib_dir):
+        lib = read_library(lib_dir)
+        if (folder / meta["spectra"]).is_file():
+            log.info("%s: %s ignored: the library in %s/ takes precedence", folder,
+                     meta["spectra"], meta["library"])  # fmt: skip
+        return lib.axis, lib.spectra, list(lib.names), lib
+    axis, spectra, names = read_spectra(folder / meta["spectra"])
+    return axis, spectra, names, None
 
 
 def read_spectra(path: Path) -> tuple[SpectralAxis, np.ndarray, list[str]]:
@@ -227,7 +254,7 @@ def load(map_cls, material_cls, folder: Path):
         raise MapError(f"{folder}: not a map folder (no such directory)")
     meta_path = folder / MAP_YAML
     meta = _read_meta(meta_path)
-    axis, spectra, names = read_spectra(folder / meta["spectra"])
+    axis, spectra, names, library = read_folder_library(folder, meta)
     materials = _read_legend(folder / meta["materials"], names, material_cls)
     image_path = folder / meta["image"]
     rgb = _read_image(image_path)
@@ -240,7 +267,7 @@ def load(map_cls, material_cls, folder: Path):
     thresholds = (meta["negate"], meta["occupied_thresh"], meta["free_thresh"])
     m = map_cls(meta["resolution"], tuple(meta["origin"]), legend_id[::-1], materials, spectra,
                 names, axis, occupied=occupied[::-1], unknown=unknown[::-1], source=folder,
-                thresholds=thresholds)  # fmt: skip
+                thresholds=thresholds, library=library)  # fmt: skip
     log.debug("loaded %r", m)
     return m
 
@@ -269,25 +296,55 @@ def save(m, folder: Path) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
         Image.fromarray(render(m), "RGB").save(folder / "map.png")
         _, occ_t, free_t = m.thresholds
+        library = _library_to_write(m, folder)
         meta = {"image": "map.png", "resolution": m.resolution, "origin": list(m.origin),
                 "negate": 0, "occupied_thresh": occ_t, "free_thresh": free_t,
-                "width": m.width, "height": m.height,
-                "materials": "materials.yaml", "spectra": "spectra.csv"}  # fmt: skip
+                "width": m.width, "height": m.height, "materials": "materials.yaml"}  # fmt: skip
+        meta.update({"spectra": "spectra.csv"} if library is None else {"library": LIBRARY_DIR})
         text = yaml.safe_dump(meta, sort_keys=False, default_flow_style=None)
         (folder / MAP_YAML).write_text(text, encoding="utf-8")
         legend = {"materials": [
             {"name": mat.name, "colour": list(mat.colour),
              "spectrum": None if mat.spectrum is None else m.spectrum_names[mat.spectrum]}
             for mat in m.materials]}  # fmt: skip
-        text = "# Material legend: image colour -> material -> spectra.csv column (null: none)\n"
+        text = "# Material legend: image colour -> material -> library spectrum (null: none)\n"
         text += yaml.safe_dump(legend, sort_keys=False, default_flow_style=None)
         (folder / "materials.yaml").write_text(text, encoding="utf-8")
-        table = np.column_stack([m.axis.wavenumbers, m.spectra.T])
-        header = ",".join(["wavenumber_cm-1", *m.spectrum_names])
-        np.savetxt(
-            folder / "spectra.csv", table, fmt="%.12g", delimiter=",", header=header, comments=""
-        )
+        if library is not None:
+            write_library(library, folder / LIBRARY_DIR)
+            if (folder / "spectra.csv").is_file():
+                (folder / "spectra.csv").unlink()  # stale: the library replaces it
+        else:
+            table = np.column_stack([m.axis.wavenumbers, m.spectra.T])
+            header = ",".join(["wavenumber_cm-1", *m.spectrum_names])
+            np.savetxt(folder / "spectra.csv", table, fmt="%.12g", delimiter=",", header=header,
+                       comments="")  # fmt: skip
     except OSError as err:
         raise MapError(f"{folder}: cannot write the map: {err.strerror or err}") from err
     log.debug("saved %r to %s", m, folder)
     return folder
+
+
+def _library_to_write(m, folder: Path):
+    """The library folder form of ``m``'s spectra, or None for the old single spectra.csv.
+
+    The library form is written when ``m`` was read from one (``m.library``) or ``folder``
+    holds one already; an entry keeps its metadata (from ``m.library``, else the folder's)
+    while its spectrum is unchanged, and is marked as written with the map otherwise."""
+    from raspectloc_common.library import LibraryEntry, SpectralLibrary, is_library, read_library
+
+    base = m.library
+    if base is None and is_library(folder / LIBRARY_DIR):
+        base = read_library(folder / LIBRARY_DIR)
+    if base is None:
+        return None
+    old = {e.name: e for e in base.entries} if base.axis.same_as(m.axis) else {}
+    entries = []
+    for name, spectrum in zip(m.spectrum_names, m.spectra, strict=True):
+        e = old.get(name)
+        if e is not None and np.allclose(e.spectrum, spectrum, rtol=1e-12, atol=0.0):
+            entries.append(LibraryEntry(name, spectrum, e.meta, e.file))
+        else:
+            entries.append(LibraryEntry(name, spectrum, {"source": "written with the map"},
+                                        e.file if e is not None else ""))  # fmt: skip
+    return SpectralLibrary(m.axis, tuple(entries), base.defaults)

@@ -5,14 +5,19 @@ Folder format (``MaterialMap.load`` / ``MaterialMap.save``)::
     map.yaml         ROS map_server style: image, resolution [m/cell], origin [x, y, yaw]
                      (yaw must be 0), negate (0/1), occupied_thresh, free_thresh; optional
                      width, height (cells; checked against the image), materials (legend file,
-                     default materials.yaml), spectra (library file, default spectra.csv).
+                     default materials.yaml), library (library folder, default library),
+                     spectra (old-form library file, default spectra.csv).
     map.png          RGB image. A pixel whose colour is a legend entry is an obstacle of that
                      material (every legend entry is an obstacle, with or without a spectrum);
                      white is free; another grey value v is classed with map_server's rule
                      p = (255 - v) / 255 (v / 255 if negate): p > occupied_thresh occupied,
                      p < free_thresh free, otherwise unknown. Any other colour is an error.
     materials.yaml   materials: list of {name, colour: [r, g, b], spectrum: column or null}.
-    spectra.csv      header row ``wavenumber_cm-1,<name>,...``; one row per axis point
+    library/         the spectral library (``raspectloc_common.library``): library.yaml of
+                     metadata, axis.csv, one CSV per spectrum. When present it is the library
+                     and spectra.csv, if any, is ignored.
+    spectra.csv      (old form, without library/) header row ``wavenumber_cm-1,<name>,...``;
+                     one row per axis point
                      (strictly increasing wavenumbers [cm^-1]), one column per spectrum.
                      No name columns: an empty library on that axis (a map imported from an
                      occupancy grid by ``raspectloc_common.occupancy``, not labelled yet).
@@ -25,7 +30,13 @@ Attributes: resolution, origin (x, y, yaw), width, height, occupied / free / unk
 (height, width), legend_id int32 (height, width) (legend entry, -1 none), material_id int32
 (height, width) (spectrum library index, -1 for free cells and for obstacles without a
 spectrum), materials (tuple of ``Material``), spectra (M, n) raw library spectra,
-spectrum_names, axis (``SpectralAxis``), source (folder or None). All arrays are read-only.
+spectrum_names, axis (``SpectralAxis``), source (folder or None), library (the
+``SpectralLibrary`` read from library/, for its metadata; None for the old form or a map built
+from arrays). All arrays are read-only.
+
+``save`` writes the library folder form when the map came from one (``library``) or the target
+folder holds a library already, and the old spectra.csv otherwise (the hotel generator, the
+CVSSP importer and the occupancy import write that); ``raspectloc library migrate`` converts.
 """
 
 from __future__ import annotations
@@ -38,6 +49,7 @@ import numpy as np
 
 from raspectloc_common import _map_io, embedded
 from raspectloc_common.errors import MapError
+from raspectloc_common.library import SpectralLibrary
 from raspectloc_common.raycast import RayHits, cast_grid, chebyshev_clearance
 from raspectloc_common.spectra import SpectralAxis
 
@@ -77,11 +89,13 @@ class MaterialMap:
         unknown: np.ndarray | None = None,
         source: Path | None = None,
         thresholds: tuple[int, float, float] = (0, 0.65, 0.196),
+        library: SpectralLibrary | None = None,
     ) -> None:
         """Build a map from arrays (rows growing with y); ``occupied`` defaults to legend cells.
 
         legend_id : int (H, W), -1 or a legend index. spectra : (M, n) on ``axis``.
         thresholds : (negate, occupied_thresh, free_thresh), kept for ``save``.
+        library : the library folder the spectra came from (metadata for ``save``), or None.
         """
         if not (np.isfinite(resolution) and resolution > 0):
             raise ValueError(f"resolution: must be finite and > 0, got {resolution}")
@@ -117,6 +131,7 @@ class MaterialMap:
         self.material_id = _readonly(lut[lid], np.int32)
         self.source = source
         self.thresholds = thresholds
+        self.library = library
         self._cache: dict[object, np.ndarray] = {}
 
     def _check_library(self) -> None:
@@ -148,7 +163,8 @@ class MaterialMap:
         return _map_io.load(cls, Material, embedded.locate(folder))
 
     def save(self, folder: str | Path) -> Path:
-        """Write this map as a folder (map.yaml, map.png, materials.yaml, spectra.csv)."""
+        """Write this map as a folder (map.yaml, map.png, materials.yaml, and library/ or
+        spectra.csv: see the module docstring)."""
         return _map_io.save(self, Path(folder))
 
     # ---- geometry ----------------------------------------------------------------------------
@@ -293,6 +309,7 @@ class MaterialMap:
         return MaterialMap(
             self.resolution, self.origin, lid, materials, spectra, names, self.axis,
             occupied=self.occupied, unknown=self.unknown, thresholds=self.thresholds,
+            library=self.library,
         )  # fmt: skip
 
     def cell_counts(self) -> np.ndarray:

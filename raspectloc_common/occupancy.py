@@ -260,25 +260,39 @@ def import_occupancy(
 ) -> tuple[MaterialMap, OccupancyGrid]:
     """map_server YAML -> map folder ``out``; returns (the map as loaded back, the grid).
 
-    A library already in ``out`` (``spectra.csv``) is kept (then ``axis``, if given, must be
-    its axis); otherwise the library is empty, on ``axis`` (default ``DEFAULT_AXIS``).
+    A library already in ``out`` (``library/`` or ``spectra.csv``) is kept (then ``axis``, if
+    given, must be its axis); otherwise the library is empty, on ``axis`` (default ``DEFAULT_AXIS``).
     """
     grid = read_map_server(yaml_path)
     out = Path(out)
-    spectra, names = None, ()
-    if (out / "spectra.csv").is_file():
-        old_axis, spectra, names = _map_io.read_spectra(out / "spectra.csv")
+    spectra, names, library = None, (), None
+    old = _library_in(out)
+    if old is not None:
+        old_axis, spectra, names, library = old
         if axis is not None and not axis.same_as(old_axis):
             raise MapError(
-                f"{out / 'spectra.csv'}: the library there is on {old_axis.n} points "
+                f"{out}: the library there is on {old_axis.n} points "
                 f"{old_axis.min:g}-{old_axis.max:g} cm^-1, not the requested axis "
                 f"({axis.n} points {axis.min:g}-{axis.max:g}); drop --axis to keep it"
             )
         axis = old_axis
         log.info("%s: keeping its library (%d spectra)", out, len(names))
     m = to_material_map(grid, axis, spectra, names)
+    m.library = library  # its metadata survives the rewrite
     m.save(out)
     return MaterialMap.load(out), grid
+
+
+def _library_in(out: Path):
+    """(axis, spectra, names, SpectralLibrary or None) of a library in folder ``out``, or None."""
+    from raspectloc_common.library import LIBRARY_DIR, is_library, read_library
+
+    if is_library(out / LIBRARY_DIR):
+        lib = read_library(out / LIBRARY_DIR)
+        return lib.axis, lib.spectra, lib.names, lib
+    if (out / "spectra.csv").is_file():
+        return (*_map_io.read_spectra(out / "spectra.csv"), None)
+    return None
 
 
 # ---- map_server out ----------------------------------------------------------------------------
@@ -555,7 +569,8 @@ def label_map(m: MaterialMap, rgb: np.ndarray, legend: list[LegendEntry],
     report.cells = {mat.name: int(counts[i]) for i, mat in enumerate(materials[:-1])}
     lib = np.vstack(spectra) if spectra else np.zeros((0, m.axis.n))
     out = MaterialMap(m.resolution, m.origin, legend_id, materials, lib, names, m.axis,
-                      occupied=occ, unknown=m.unknown, thresholds=m.thresholds)  # fmt: skip
+                      occupied=occ, unknown=m.unknown, thresholds=m.thresholds,
+                      library=m.library)  # fmt: skip
     return out, report
 
 
@@ -578,6 +593,21 @@ def label_folder(mapdir: str | Path, image: str | Path, legend: str | Path,
 
 
 # ---- pictures ----------------------------------------------------------------------------------
+_SHADE_SWATCH = (153, 153, 204)  # a half-confident blue, for the legend row of the shading
+
+
+def _shade(rgb: np.ndarray, m: MaterialMap, confidence: np.ndarray) -> np.ndarray:
+    """``rgb`` with every occupied cell of finite ``confidence`` blended towards white."""
+    conf = np.asarray(confidence, dtype=np.float64)
+    if conf.shape != m.occupied.shape:
+        raise ValueError(f"confidence: expected shape {m.occupied.shape}, got {conf.shape}")
+    sel = m.occupied & np.isfinite(conf)
+    white = 0.8 * (1.0 - np.clip(conf[sel], 0.0, 1.0))[:, None]
+    out = rgb.copy()
+    out[sel] = np.round(rgb[sel] * (1.0 - white) + 255.0 * white).astype(np.uint8)
+    return out
+
+
 def _spare_grey(prefer: int, used: set[tuple[int, int, int]]) -> tuple[int, int, int]:
     for v in sorted(range(1, 255), key=lambda v: abs(v - prefer)):
         if (v, v, v) not in used:
@@ -585,10 +615,13 @@ def _spare_grey(prefer: int, used: set[tuple[int, int, int]]) -> tuple[int, int,
     raise ValueError("no grey left")  # pragma: no cover (254 greys, at most 254 in use)
 
 
-def render_picture(m: MaterialMap, legend: bool = True, scale: int = 1) -> Image.Image:
+def render_picture(m: MaterialMap, legend: bool = True, scale: int = 1,
+                   confidence: np.ndarray | None = None) -> Image.Image:  # fmt: skip
     """A picture of ``m``: each material its own colour, free white, unknown space grey,
     obstacles without a material dark grey; ``scale`` pixels per cell; with ``legend``, a
-    panel on the right listing every material (colour, name, cells) and the kinds of space."""
+    panel on the right listing every material (colour, name, cells) and the kinds of space.
+    ``confidence`` (H, W) in 0..1, rows growing with y (``map learn``'s layer; NaN: none):
+    each such cell's colour is blended towards white, full colour at 1, 80 % white at 0."""
     if int(scale) != scale or scale < 1:
         raise ValueError(f"scale: expected an integer >= 1, got {scale}")
     scale = int(scale)
@@ -599,6 +632,8 @@ def render_picture(m: MaterialMap, legend: bool = True, scale: int = 1) -> Image
     rgb = palette[m.legend_id].copy()
     rgb[m.unknown] = unknown_grey
     rgb[m.occupied & (m.legend_id < 0)] = bare_grey
+    if confidence is not None:
+        rgb = _shade(rgb, m, confidence)
     picture = Image.fromarray(np.ascontiguousarray(rgb[::-1]), "RGB")
     if scale > 1:
         picture = picture.resize((m.width * scale, m.height * scale), Image.Resampling.NEAREST)
@@ -617,6 +652,8 @@ def render_picture(m: MaterialMap, legend: bool = True, scale: int = 1) -> Image
             )
         )
     rows.append((_WHITE, f"free ({int(m.free.sum())} cells)"))
+    if confidence is not None:
+        rows.append((_SHADE_SWATCH, "paler: lower confidence (full colour = 1)"))
     if m.unknown.any():
         rows.append((unknown_grey, f"unknown space ({int(m.unknown.sum())} cells)"))
     font = ImageFont.load_default()

@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "make a CA and certificates for a secure (TLS) deployment",
     ),
     "map": ("services.tools.map_cli", "import, inspect, query and generate material maps"),
+    "library": ("services.tools.library_cli", "the spectral library: import, record, show, check"),
     "world": (
         "services.tools.world_cli",
         "make simulated worlds that differ from the map (Gazebo import, perturb, diff)",
@@ -79,7 +80,7 @@ EXTRAS: dict[str, str] = {
     "zstandard": "all", "rerun": "all", "rich": "all", "serial": "probe",
     "matplotlib": "bench", "cryptography": "secure", "evo": "dev", "rosbags": "all",
     "seabreeze": "seabreeze", "usb": "seabreeze", "wasatch": "wasatch",
-    "dynamixel_sdk": "stage", "gpiod": "gpio",
+    "dynamixel_sdk": "stage", "gpiod": "gpio", "jcamp": "mapping",
 }  # fmt: skip
 """Import name of an optional dependency -> the extra of pyproject.toml that installs it
 (a test checks this against pyproject.toml)."""
