@@ -12,6 +12,11 @@ from pathlib import Path
 
 import pytest
 
+# One thread for the compiled kernels, in this process and in every service a test starts (the
+# environment is inherited): tests check results, never speed, and two cores shared by the
+# test and its services are better not oversubscribed. Set before numba is first imported.
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 

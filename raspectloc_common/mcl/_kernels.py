@@ -31,6 +31,17 @@ except ImportError:  # pragma: no cover - numba is part of the "all" extra
 
 available = numba is not None
 
+
+def use_threads(threads: int) -> int:
+    """Run the parallel kernels called from this thread on ``threads`` threads (at most
+    numba's NUMBA_NUM_THREADS); returns the count in use (1 without numba)."""
+    if numba is None:
+        return 1
+    n = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n
+
+
 _SQRT2 = math.sqrt(2.0)
 _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from raspectloc_common.geometry import relative, wrap_angle
 from raspectloc_common.material_map import MaterialMap
+from raspectloc_common.mcl import _kernels
 from raspectloc_common.mcl.annealing import anneal, gaussian_log_prior
 from raspectloc_common.mcl.estimate import (
     ConvergenceParams,
@@ -116,6 +117,8 @@ class MaterialMcl:
     ):
         self.map = grid_map
         self.params = params
+        if params.threads:
+            _kernels.use_threads(params.threads)
         self.convergence = convergence or ConvergenceParams()
         self.preprocessor = preprocessor
         self.rng = np.random.default_rng(seed)

@@ -150,10 +150,16 @@ class FilterParams:
     buffer_max_age_s: float = 10.0
     """Readings older than this before the newest are dropped (counted) [s]; capped at
     ``odometry_buffer_s`` (the odometry must still cover them at the update)."""
+    threads: int = 0
+    """Threads of the compiled kernels (ray casting, beam sums, spectrum preprocessing) on the
+    thread that runs the filter; 0 = numba's default (NUMBA_NUM_THREADS, else every core). The
+    test suite pins NUMBA_NUM_THREADS=1."""
 
     def __post_init__(self) -> None:
         if self.particles < 1:
             raise ValueError(f"particles: must be a positive count, got {self.particles}")
+        if self.threads < 0:
+            raise ValueError(f"threads: must be >= 0 (0 = numba's default), got {self.threads}")
         if self.update_min_d < 0 or self.update_min_a < 0:
             raise ValueError("update_min_d and update_min_a: must be >= 0")
         if not 0.0 < self.resample_ess_ratio <= 1.0:

@@ -215,3 +215,20 @@ def test_warm_up_leaves_the_filter_as_it_was(room, overrides):
     np.testing.assert_array_equal(mcl.poses, poses)
     np.testing.assert_array_equal(mcl.log_weights, weights)
     assert mcl.rng.bit_generator.state == state and mcl.counters["updates"] == 0
+
+
+def test_thread_count_is_checked_and_capped_at_numbas():
+    import numba
+
+    from raspectloc_common.mcl import _kernels
+    from raspectloc_common.mcl.params import FilterParams
+
+    with pytest.raises(ValueError, match="threads: must be >= 0"):
+        FilterParams(threads=-1)
+    before = numba.get_num_threads()
+    try:
+        assert _kernels.use_threads(10_000) == numba.config.NUMBA_NUM_THREADS
+        assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+        assert _kernels.use_threads(1) == 1 and numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(before)
