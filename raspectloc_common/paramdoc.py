@@ -52,6 +52,10 @@ COMPONENTS: tuple[tuple[str, str], ...] = (
     ("services.probe.laser", "GpioLaserParams"),
     ("services.probe.pointing", "PointingParams"),
     ("services.probe.pointing", "StageParams"),
+    ("services.recorder.service", "RecorderParams"),
+    ("raspectloc_common._library_record", "RecordParams"),
+    ("raspectloc_common._library_check", "CheckParams"),
+    ("raspectloc_common.map_learn", "LearnParams"),
 )
 
 

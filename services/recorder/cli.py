@@ -3,7 +3,8 @@
 Subscribes to key expressions under the root (default '**': every data key; '@health' tokens
 are never matched) and writes every valid payload, byte for byte, to zstd-chunked MCAP with one
 channel per key. Stop with Ctrl-C (SIGINT) or SIGTERM: the file is then finished cleanly. A
-killed recorder loses at most the open chunk (see 'raspectloc info --recover').
+killed recorder loses at most the open chunk (see 'raspectloc info --recover'); so does a power
+cut, as every closed chunk is fsynced (--fsync chunk, the default; docs/durability.md).
 
 Examples:
   raspectloc record run.mcap --connect tcp/127.0.0.1:7447 --root rsl/turtle1
@@ -29,6 +30,8 @@ _FLAGS = {
     "split_duration": "split_duration_s",
     "chunk_size": "chunk_size",
     "flush_interval": "flush_interval_s",
+    "fsync": "fsync",
+    "fsync_interval": "fsync_interval_s",
     "map": "map",
     "deployment": "deployment",
     "duration": "duration_s",
@@ -46,6 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     split.add_argument("--split-duration", type=float, metavar="S", help="roll files every S s")
     parser.add_argument("--chunk-size", type=int, metavar="BYTES", help="chunk size (1 MiB)")
     parser.add_argument("--flush-interval", type=float, metavar="S", help="max chunk age (1 s)")
+    parser.add_argument(
+        "--fsync", choices=("chunk", "interval", "none"),
+        help="force closed chunks to the disk after each chunk (default), every --fsync-interval,"
+        " or never",
+    )  # fmt: skip
+    parser.add_argument(
+        "--fsync-interval", type=float, metavar="S", help="least time between fsyncs (1 s)"
+    )
     parser.add_argument("--map", metavar="DIR", help="attach this material map folder")
     parser.add_argument("--deployment", metavar="FILE", help="attach this deployment file")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")

@@ -12,8 +12,16 @@ validates, writes and closes chunks on time. Decisions:
   the queue lock), so the file is in log-time order and per-key order is kept.
 - The queue is bounded in bytes (``max_queue_bytes``); beyond it samples are dropped and
   counted rather than blocking Zenoh's threads (which would stall the whole session).
-- A write error (full disk) stops the recorder at once with exit status 1; the file keeps
-  everything up to the last complete chunk.
+- Where a message is on its way to the disk: the open chunk is in this process's memory
+  (mcap's chunk builder: up to ``chunk_size`` bytes, at most ``flush_interval_s`` old); a
+  closed chunk is written at once with ``os.write`` (no user-space buffer after the chunk
+  builder) and, with ``fsync: chunk`` (the default), fsynced before the next message is
+  written. So a killed recorder and a power cut both lose at most the open chunk (a power cut
+  mid-write: also the chunk being written); ``fsync: none`` leaves closed chunks to the
+  kernel's writeback (a power cut loses up to its expiry, 30 s by default on Linux).
+  docs/durability.md has the numbers.
+- A write or fsync error (full disk, I/O error) stops the recorder at once with exit status 1;
+  the file keeps everything up to the last complete chunk.
 - Restarted by the supervisor (``RASPECTLOC_RESTART`` = n > 0), it records to
   ``<stem>.restart<n><suffix>`` instead: the crashed run's file is kept as it is (readable up
   to its last chunk) and a restart does not fail on it with "exists already".
@@ -32,6 +40,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 from raspectloc_common import codec, embedded, keys
 from raspectloc_common.bus import BusConfig, RawSample, open_session
@@ -59,11 +68,17 @@ class RecorderParams:
     exclude: str = ""
     """Regular expression: keys (relative to the root) it matches (re.search) are not recorded."""
     chunk_size: int = 1 * MiB
-    """Uncompressed bytes per MCAP chunk [B]: at most this much is lost when killed."""
+    """Uncompressed bytes per MCAP chunk [B], held in memory until closed: at most this much
+    is lost when killed (or on a power cut, with fsync 'chunk')."""
     compression: str = "zstd"
     """Chunk compression: 'zstd' or 'none'."""
     flush_interval_s: float = 1.0
     """Close a chunk at latest this long after its first message [s]."""
+    fsync: Literal["chunk", "interval", "none"] = "chunk"
+    """Force closed chunks to the disk: 'chunk' after each, 'interval' at most every
+    fsync_interval_s, 'none' never (a power cut loses the kernel's unwritten cache)."""
+    fsync_interval_s: float = 1.0
+    """fsync 'interval': least time between two fsyncs [s] (> 0)."""
     split_size: int = 0
     """Roll to a new file after this many bytes [B] (0 = one file)."""
     split_duration_s: float = 0.0
@@ -104,6 +119,8 @@ class RecorderParams:
             split_size=self.split_size,
             split_duration_s=self.split_duration_s,
             overwrite=self.overwrite,
+            fsync=self.fsync,
+            fsync_interval_s=self.fsync_interval_s,
         )
 
 

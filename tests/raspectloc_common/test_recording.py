@@ -209,11 +209,11 @@ def test_disk_full_raises_and_leaves_a_readable_file(tmp_path, monkeypatch):
     def full(fd, data):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(rec.os, "write", full)
+    monkeypatch.setattr(os, "write", full)
     with pytest.raises(DiskFullError, match=r"a\.mcap: write failed \(No space left on device\)"):
         for i in range(100, 400):
             w.write(keys.ODOM, m.Odometry.ENCODING, odom(i), i, i)
-    monkeypatch.setattr(rec.os, "write", real_write)
+    monkeypatch.setattr(os, "write", real_write)
     with pytest.raises(RecordingError, match="stopped after an earlier error"):
         w.write(keys.ODOM, m.Odometry.ENCODING, odom(0), 999, 0)
     w.close()

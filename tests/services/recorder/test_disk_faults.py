@@ -12,6 +12,7 @@ file, and what it wrote must stay readable (``iter_messages`` with ``allow_damag
 from __future__ import annotations
 
 import contextlib
+import re
 import shutil
 import signal
 import subprocess
@@ -134,7 +135,13 @@ def _read_only_mid_run(net, tmp_path: Path, dev: str, reliability_figures: dict)
         sent = _publish_until_exit(net, proc, 200, lambda: trigger.write_text("test\n"), 60)
         code, err = stop(proc)
         assert code == 1, err
-        assert f"{out}: write failed (Read-only file system)" in err, err
+        # With fsync per chunk (the default) the kernel usually reports the failure at the
+        # fsync of the chunk it could not store, before a write sees the read-only remount.
+        assert re.search(
+            re.escape(f"{out}: ")
+            + r"(write failed \(Read-only file system\)|fsync failed \(Input/output error\))",
+            err,
+        ), err
         assert _run("touch", str(disk / "probe")).returncode != 0, "the disk was not read-only"
         figures = _readable(out, tmp_path)
     assert figures["messages_readable"] >= 30  # the chunks closed before the fault

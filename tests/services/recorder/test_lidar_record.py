@@ -43,7 +43,9 @@ def test_lidar_scans_are_recorded_and_read_back(net, tmp_path):
             bus.publish(keys.LIDAR_SCAN, msg, block=True)
         # A valid message of the wrong type (the bus itself refuses to publish one).
         wrong = codec.encode(odom(0))
-        bus._session.put(bus.key(keys.LIDAR_SCAN), wrong, encoding=zenoh.Encoding(m.Odometry.ENCODING))
+        bus._session.put(
+            bus.key(keys.LIDAR_SCAN), wrong, encoding=zenoh.Encoding(m.Odometry.ENCODING)
+        )
         bus.publish(keys.ODOM, odom(1), block=True)
         # No signal tells when the recorder has them (as in test_service.py): a short grace.
         time.sleep(0.3)
