@@ -21,11 +21,13 @@ scenario:
   preset: field                 # the realistic preset's filter defaults (lidar + materials)
   seed: 0
 
+# Stopped in stages (Ctrl-C, or the end of an exit_with service): odometry and probe, then
+# the localiser, the recorder last, so it records everything (deploy/README.md).
 services:
   localiser:
     kind: localiser
     health_timeout_s: 60        # the first start compiles the numba kernels
-    restart: {policy: on-failure, limit: 3, backoff_s: 0.5}
+    restart: {policy: on-failure, burst: 3, interval_s: 600, backoff_s: 0.5}   # > 3 in 10 min: give up
     config:
       initial: {mode: saved, fallback: {mode: global}}   # or set it from RViz (/initialpose)
       state_file: "{run_dir}/localiser-state.json"

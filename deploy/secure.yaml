@@ -1,18 +1,26 @@
 # deploy/split.yaml with mutual TLS and access control: every link (router <-> router and
 # service <-> router) is TLS where both sides show a certificate of the deployment's own CA,
 # and each router lets an identity (its certificate's common name) send only what it may.
-#   raspectloc certs --out certs --identity robot --identity base --identity viewer \
+#   raspectloc certs --out certs --identity turtle1 --identity base --identity viewer \
 #       --host base-station.local      # once, on a trusted machine; then copy to each host
 #                                      # ca.pem, <its identity>.pem and <its identity>-key.pem
 #   base$   raspectloc up secure --host base        (in the folder holding certs/)
 #   robot$  raspectloc up secure --host robot
 #   laptop$ raspectloc up secure --host viewer
-# Who may do what (deny by default; everybody listed under identities may subscribe/read):
-#   robot   publish scans and odometry, answer srv/probe/*
+# Who may do what (deny by default; the identities may subscribe/read under the root, one
+# confined to robots: only under theirs):
+#   turtle1 (the robot: its identity is its name) publish scans and odometry, answer
+#           srv/probe/*, all under its own key root rsl/turtle1 only (robots: [turtle1]),
+#           and read nothing else
 #   base    publish poses (loc/*), answer and call srv/loc/*, call srv/probe/config (laser)
 #   viewer  only read: subscribe, call srv/loc/status
 # A certificate from another CA, or none, cannot connect; one of this CA with another name
-# connects but may do nothing. Replace base-station.local with the base's name or address
+# connects but may do nothing.
+# A fleet on one router: give every robot its own identity confined to its own root
+# (turtle2: {robots: [turtle2], publish: ..., serve: ...}) and list the roots the base serves
+# under its robots: [turtle1, turtle2]; robot A's certificate can then neither publish on,
+# call, serve nor read robot B's keys (tests/services/test_fleet_isolation.py).
+# Replace base-station.local with the base's name or address
 # (it must be one of the --host names the certificates were made for).
 deployment: secure
 robot: turtle1                  # key root rsl/turtle1
@@ -20,9 +28,10 @@ robot: turtle1                  # key root rsl/turtle1
 security:
   certs: certs                  # folder (relative to the folder you start in): ca.pem, <identity>.pem,
                                 # <identity>-key.pem as raspectloc certs writes them
-  identities: [robot, base, viewer]
+  identities: [turtle1, base, viewer]
   access:                       # key expressions relative to the root
-    robot:
+    turtle1:
+      robots: [turtle1]         # confined to rsl/turtle1 (send and read)
       publish: [probe/scan, odom, sim/**]
       serve: [srv/probe/**]
     base:
@@ -45,7 +54,7 @@ hosts:
       connect: [tls/base-station.local:7447]
       lease_s: 3
       reconnect_max_s: 1                  # retry the base at least every second
-      identity: robot
+      identity: turtle1
     services: [probe, odometry]
   viewer:
     router:

@@ -19,11 +19,13 @@ scenario:                       # shared by odometry, probe, localiser, viewer, 
     waypoints: [[1.5, 7.5], [30.0, 7.5], [30.0, 5.0]]
     speed_m_s: 0.5
 
+# Stopped in stages (Ctrl-C, or the end of an exit_with service): odometry and probe, then
+# the localiser, the viewer, the recorder last, so it records everything (deploy/README.md).
 services:
   localiser:
     kind: localiser
     health_timeout_s: 60        # the first start compiles the numba kernels
-    restart: {policy: on-failure, limit: 3, backoff_s: 0.5}
+    restart: {policy: on-failure, burst: 3, interval_s: 600, backoff_s: 0.5}   # > 3 in 10 min: give up
     config:
       initial: {mode: saved, fallback: {mode: global}}   # global at first; after a restart
       state_file: "{run_dir}/localiser-state.json"       # it resumes from the saved pose

@@ -718,17 +718,21 @@ class Bus:
         replies = self._session.liveliness().get(full, timeout=timeout)
         return any(reply.ok is not None for reply in replies)
 
-    def watch_health(self, callback: Callable[[str, bool], None]) -> _Handle:
+    def watch_health(
+        self, callback: Callable[[str, bool], None], root: str | None = None
+    ) -> _Handle:
         """Call ``callback(service, alive)`` as health tokens appear (True) and vanish (False);
         tokens that exist already are reported at once. Only changes are reported (Zenoh can
-        deliver a token twice, from the history query and live)."""
+        deliver a token twice, from the history query and live). ``root``: watch the tokens
+        under another key root than the session's (a fleet's robots, docs/fleet.md)."""
         self._usable()
-        pattern = keys.health_pattern(self.root)
+        root = self.root if root is None else keys.validate_root(root)
+        pattern = keys.health_pattern(root)
         state: dict[str, bool] = {}
         lock = threading.Lock()
 
         def on_sample(sample: Any) -> None:
-            service = keys.service_from_health_key(self.root, str(sample.key_expr))
+            service = keys.service_from_health_key(root, str(sample.key_expr))
             up = sample.kind == zenoh.SampleKind.PUT
             with lock:  # held while calling back, so reports keep the order of the changes
                 if state.get(service, False) != up:

@@ -28,6 +28,9 @@ Services (queryables), with their request and reply types (see ``SERVICE_TYPES``
 Health: one liveliness token per service at ``<root>/@health/<service>``. A chunk starting with
 ``@`` is never matched by ``*`` or ``**``, so a recorder subscribed to ``<root>/**`` does not
 pick health tokens up; :func:`health_pattern` matches them explicitly.
+
+Supervisor events: ``<root>/@supervisor/<service>`` carries JSON messages from ``raspectloc
+up`` to a service that declared ``on_dependency_restart: notify`` (services/supervisor/runner.py).
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ SRV_MAP_GET = "srv/map/get"
 SRV_REPLAY_CONTROL = "srv/replay/control"
 
 HEALTH = "@health"
+SUPERVISOR = "@supervisor"
 
 DATA_TYPES: Mapping[str, type] = MappingProxyType(
     {

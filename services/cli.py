@@ -45,6 +45,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "services.tools.world_cli",
         "make simulated worlds that differ from the map (Gazebo import, perturb, diff)",
     ),
+    "fleet": (
+        "services.tools.fleet_cli",
+        "generate a fleet deployment: N simulated robots behind one router",
+    ),
     "eval": ("services.tools.eval_cli", "ATE and RPE of an estimated trajectory against the truth"),
     "localise": (
         "services.tools.localise_cli",

@@ -329,11 +329,14 @@ class MaterialMcl:
         likelihood = np.zeros((stamps.size, self.similarity.m))
         if self.params.uses_material and has.any():
             processed = self.preprocessor.apply(np.asarray(scan.counts)[has])
-            usable = np.any(processed > 0, axis=1)
+            # A row that is all zero carries no signal; one the preprocessor could not make
+            # finite neither (denormal counts: the normalising sum underflows; the service
+            # refuses those, tests/services/test_hostile.py; this keeps the weights finite).
+            usable = np.any(processed > 0, axis=1) & np.all(np.isfinite(processed), axis=1)
             rows = np.flatnonzero(has)[usable]
             if rows.size:
-                # The preprocessor output is finite and non-negative and the all-zero rows are
-                # gone, so the similarity need not check it again.
+                # The preprocessor output is finite and non-negative and the rows without
+                # signal are gone, so the similarity need not check it again.
                 likelihood[rows] = self.similarity.likelihood(processed[usable], validate=False)
             has[np.flatnonzero(has)[~usable]] = False
             # None of the library: more likely a foreign spectrum than any library one.

@@ -55,9 +55,16 @@ class OdometryPolicy:
     rebase_after: int = 25
     """This many consecutive, mutually consistent samples rejected for their stamps (a clock
     step) start a new time line; 0 = never."""
+    max_abs_position_m: float = 1e6
+    """A pose with |x| or |y| beyond this is implausible, rejected (a finite 1e308 would turn
+    the particles' motion into inf and NaN) [m]."""
+    max_abs_yaw_rad: float = 1e6
+    """A yaw (not wrapped) beyond +-this is implausible, rejected: its sine and cosine are
+    noise at 1e17 and beyond [rad]."""
 
 
 _MIN_STEP_S = 0.1  # below it, the speed bound uses 0.1 s (stamps jitter, steps are tiny)
+_SPIKE_WINDOW_S = 1.0  # samples back on the old line after a jump within this: a spike
 
 
 class OdometryFeeder:
@@ -75,10 +82,16 @@ class OdometryFeeder:
     - ``rejected_time_jump``: stamp further ahead of the newest than the local clock allows
       (``max_future_s + max_time_rate * elapsed``; only checked when ``arrival_s`` is given);
     - ``rejected_invalid``: NaN or infinite stamp or pose;
+    - ``rejected_implausible``: a finite pose beyond ``max_abs_position_m`` /
+      ``max_abs_yaw_rad`` (checked before the stamp: it never advances the newest stamp);
     - ``jumps``: a pose step beyond ``max_speed_m_s`` / ``max_yaw_rate_rad_s`` (odometry reset,
       wheel slip spike): accepted, but the odometry reference is rebased so the corrected pose
       does not move across the step (particles are not moved by it); later samples carry the
       same correction;
+    - ``spikes``: within 1 s of a jump, a sample that jumps back onto the line of the last
+      sample before it (outliers, such as injected or corrupted samples, even several alike):
+      the correction since is undone, so the outliers cost no motion (their samples stay,
+      corrected to no motion);
     - ``rebases``: ``rebase_after`` consecutive samples rejected for their stamps but
       consistent among themselves: the clock really stepped; a new time line starts
       (``rebased`` is set for the caller, which must then reset the engine's odometry buffer);
@@ -94,12 +107,14 @@ class OdometryFeeder:
         self._newest_raw: np.ndarray | None = None
         self._newest_pose: tuple[float, float, float] | None = None
         self._offset: np.ndarray | None = None  # correction after a pose jump (odom frame)
+        # (stamp, raw pose, correction) of the last sample before the latest jumps, if any
+        self._spike: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._streak: list[float] = []  # stamps of consecutive time-rejected samples
         self._last_fed = -np.inf
         self.rebased = False
         self.counts = dict.fromkeys(
-            ("received", "rejected_order", "rejected_time_jump", "rejected_invalid", "jumps",
-             "rebases"), 0)  # fmt: skip
+            ("received", "rejected_order", "rejected_time_jump", "rejected_invalid",
+             "rejected_implausible", "jumps", "spikes", "rebases"), 0)  # fmt: skip
 
     @property
     def received(self) -> int:
@@ -108,7 +123,7 @@ class OdometryFeeder:
     @property
     def rejected(self) -> int:
         c = self.counts
-        return c["rejected_order"] + c["rejected_time_jump"] + c["rejected_invalid"]
+        return sum(v for k, v in c.items() if k.startswith("rejected_"))
 
     @property
     def newest_stamp(self) -> float | None:
@@ -124,14 +139,17 @@ class OdometryFeeder:
         if not (math.isfinite(stamp_s) and raw.shape == (3,) and np.all(np.isfinite(raw))):
             self.counts["rejected_invalid"] += 1
             return False
+        p = self.policy
+        if np.any(np.abs(raw[:2]) > p.max_abs_position_m) or abs(raw[2]) > p.max_abs_yaw_rad:
+            self.counts["rejected_implausible"] += 1
+            return False
         dt = None if self._newest_raw is None else stamp_s - self._newest
         if self._newest_raw is not None and not self._stamp_ok(stamp_s, arrival_s):
             if not self._streak_rebases(stamp_s):
                 return False
             dt = self._streak[-1] - self._streak[0]  # a restarted source may also jump
         if dt is not None and self._is_jump(dt, raw):
-            self.counts["jumps"] += 1
-            self._offset = compose(self._newest_pose, inverse(raw))
+            self._jump(stamp_s, raw)
         self._streak.clear()
         corrected = raw if self._offset is None else compose(self._offset, raw)
         if self._offset is not None and not np.all(np.isfinite(corrected)):
@@ -139,6 +157,21 @@ class OdometryFeeder:
             return False
         self._accept(stamp_s, tuple(float(v) for v in corrected), raw, arrival_s)
         return True
+
+    def _jump(self, stamp_s: float, raw: np.ndarray) -> None:
+        """A pose jump to ``raw``: undo the jumps since the last trusted sample if ``raw`` is
+        back on its line (within ``_SPIKE_WINDOW_S``), else rebase the correction."""
+        spike = self._spike
+        if spike is not None and stamp_s - spike[0] > _SPIKE_WINDOW_S:
+            spike = self._spike = None
+        if spike is not None and not self._is_jump(stamp_s - spike[0], raw, spike[1]):
+            self.counts["spikes"] += 1
+            self._offset, self._spike = spike[2], None
+            return
+        self.counts["jumps"] += 1
+        if spike is None:
+            self._spike = (self._newest, self._newest_raw, self._offset)
+        self._offset = compose(self._newest_pose, inverse(raw))
 
     def latest_plausible(self, now: float | None) -> float | None:
         """The latest stamp [s] the source's clock can plausibly show at local time ``now``
@@ -173,14 +206,17 @@ class OdometryFeeder:
             return False
         self.counts["rebases"] += 1
         self.rebased = True
+        self._spike = None
         self._stamps.clear()
         self._poses.clear()
         self._last_fed = -np.inf
         return True
 
-    def _is_jump(self, dt: float, raw: np.ndarray) -> bool:
+    def _is_jump(self, dt: float, raw: np.ndarray, ref: np.ndarray | None = None) -> bool:
+        """Whether the step from ``ref`` (default: the newest raw pose) to ``raw`` in ``dt``
+        [s] is faster than the policy allows."""
         dt = max(dt, _MIN_STEP_S)
-        step = raw - self._newest_raw
+        step = raw - (self._newest_raw if ref is None else ref)
         turn = abs(float(wrap_angle(step[2])))
         p = self.policy
         return bool(
@@ -304,6 +340,78 @@ class ArrivalGaps:
             age = -1.0 if self._last is None else now - self._last
             return {f"{prefix}_gap_max_s": self.gap_max_s, f"{prefix}_gaps": self.gaps,
                     f"last_{prefix}_age_s": age}  # fmt: skip
+
+
+# Value bounds of the scans' content (issue 17, tests/services/test_hostile.py). The message
+# constructors guarantee finite values of the right shapes; these refuse finite values no
+# instrument produces, which would overflow in the engine (a square of 1e308 is inf).
+MAX_ABS_ANGLE_RAD = 1e3
+"""|bearing| or |lidar angle| beyond this: refused (wrapped angles within it are accepted;
+sine and cosine are exact to ~1e-13 there) [rad]."""
+MAX_RANGE_M = 1e6
+"""A probe or lidar range (or lidar range_max) beyond this: refused [m]."""
+MAX_ABS_COUNTS = 1e15
+"""|spectral count| beyond this: refused (detectors count to ~1e9; squares stay finite)."""
+MAX_ABS_WAVENUMBER = 1e6
+"""A spectral axis reaching beyond +-this [cm^-1] is refused (its bin widths overflow)."""
+MAX_READINGS = 10_000
+"""A probe scan of more readings than this is refused: each reading is cast for every particle,
+so a 32 MiB scan of 800,000 readings would be 10^8 rays for one update (a probe rotation has
+tens to hundreds)."""
+MAX_BEAMS = 100_000
+"""A lidar scan of more beams than this is refused (the engine subsamples; ROS lidars send
+hundreds to a few thousand)."""
+
+
+def scan_problem(msg: ProbeScan) -> str | None:
+    """Why the content of a non-empty probe scan is refused (the suffix of its
+    ``scans_rejected_*`` counter), None if it is plausible: ``readings`` (more than
+    ``MAX_READINGS``), ``bearings``, ``ranges``, ``spectra`` (beyond the bounds above, or
+    subnormal), ``axis`` (a spectral axis beyond ``MAX_ABS_WAVENUMBER``)."""
+    if msg.n_readings > MAX_READINGS:
+        return "readings"
+    if np.any(np.abs(msg.bearings) > MAX_ABS_ANGLE_RAD):
+        return "bearings"
+    if np.any(msg.ranges > MAX_RANGE_M):  # NaN (no range) compares False
+        return "ranges"
+    if msg.spectra.size:
+        magnitude = np.abs(msg.spectra.astype(np.float64))
+        # Subnormal counts (below the smallest normal double, 2.2e-308): the preprocessor's
+        # normalising sum of them underflows and turns the spectrum into inf.
+        tiny = (magnitude > 0) & (magnitude < np.finfo(np.float64).tiny)
+        if float(magnitude.max()) > MAX_ABS_COUNTS or bool(tiny.any()):
+            return "spectra"
+    if max(abs(msg.axis.min), abs(msg.axis.max)) > MAX_ABS_WAVENUMBER:
+        return "axis"
+    return None
+
+
+def lidar_problem(msg: LidarScan) -> str | None:
+    """Why a lidar scan's content is refused (the suffix of its ``lidar_rejected_*`` counter),
+    None if plausible: ``empty`` (no beams), ``beams`` (more than ``MAX_BEAMS``), ``angles``,
+    ``ranges`` (a range or range_max beyond ``MAX_RANGE_M``)."""
+    if msg.n_beams == 0:
+        return "empty"
+    if msg.n_beams > MAX_BEAMS:
+        return "beams"
+    if np.any(np.abs(msg.angles) > MAX_ABS_ANGLE_RAD):
+        return "angles"
+    if msg.range_max > MAX_RANGE_M or np.any(msg.ranges > MAX_RANGE_M):
+        return "ranges"
+    return None
+
+
+def set_pose_problem(pose: np.ndarray, sigma: np.ndarray, extent_m: float) -> str | None:
+    """Why a requested initial pose (x, y, yaw) [m, m, rad] with ``sigma`` (3,) is refused, None
+    if usable: a yaw beyond ``MAX_ABS_ANGLE_RAD``, a position sigma beyond ``extent_m`` (the
+    map's diagonal: particles far outside it say nothing), a yaw sigma beyond
+    ``MAX_ABS_ANGLE_RAD``. (Whether the pose lies on the map is the service's check.)"""
+    if abs(float(pose[2])) > MAX_ABS_ANGLE_RAD:
+        return f"yaw {float(pose[2]):.3g} rad is beyond +-{MAX_ABS_ANGLE_RAD:g}"
+    if np.any(sigma[:2] > extent_m) or sigma[2] > MAX_ABS_ANGLE_RAD:
+        return (f"sigma {np.asarray(sigma).tolist()} exceeds the map's extent ({extent_m:.1f} m)"
+                f" or {MAX_ABS_ANGLE_RAD:g} rad")  # fmt: skip
+    return None
 
 
 def engine_scan(msg: ProbeScan, axis: SpectralAxis) -> Scan:

@@ -16,7 +16,11 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   (``payloads_rejected_scan`` / ``_odom`` / ``_truth`` per key); a malformed request on a
   ``srv/loc/*`` queryable gets an ErrorReply ``bad_request``: ``requests_rejected``.
 - Scans are checked in this order before any waiting: no readings -> ``scans_rejected_empty``;
-  ending at or before the last processed scan (out of order, duplicate) ->
+  content no instrument produces (``feeder.scan_problem``: more than ``feeder.MAX_READINGS``
+  readings, a bearing beyond ``MAX_ABS_ANGLE_RAD``, a range beyond ``MAX_RANGE_M``, counts
+  beyond ``MAX_ABS_COUNTS`` or subnormal, a spectral axis beyond ``MAX_ABS_WAVENUMBER``) ->
+  ``scans_rejected_readings`` / ``_bearings`` / ``_ranges`` / ``_spectra`` / ``_axis``; ending
+  at or before the last processed scan (out of order, duplicate) ->
   ``scans_rejected_order``; ending more than ``max_future_s`` after the newest odometry (plus
   ``max_time_rate`` times the local time since that odometry arrived) ->
   ``scans_rejected_future``; starting before the oldest odometry still buffered, or ending more
@@ -27,14 +31,18 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   ``scans_dropped`` is the sum of all of these.
 - Odometry (``feeder.OdometryFeeder``): a stamp not newer than the newest ->
   ``odometry_rejected_order``; a stamp further ahead than the local clock allows ->
-  ``odometry_rejected_time_jump``; a step faster than ``max_odometry_speed_m_s`` /
-  ``max_odometry_yaw_rate_rad_s`` -> ``odometry_jumps`` (the odometry reference is rebased: the
-  particles do not move across the jump); ``odometry_rebase_after`` consecutive consistent
-  samples rejected for their stamps -> ``odometry_rebases`` (a new time line: the odometry buffer
+  ``odometry_rejected_time_jump``; a finite pose beyond ``max_abs_position_m`` /
+  ``max_abs_yaw_rad`` (1e6) -> ``odometry_rejected_implausible``; a step faster than
+  ``max_odometry_speed_m_s`` / ``max_odometry_yaw_rate_rad_s`` -> ``odometry_jumps`` (the
+  odometry reference is rebased: the particles do not move across the jump; a sample back on
+  the line before the jump within 1 s undoes it: ``odometry_spikes``);
+  ``odometry_rebase_after`` consecutive consistent samples rejected for their stamps -> ``odometry_rebases`` (a new time line: the odometry buffer
   restarts). ``odometry_rejected`` is the sum of the rejections.
 - Lidar scans (``lidar/scan``, subscribed when the filter's range model takes them: eps_range > 0
   and range_source lidar or auto), handed to the engine from the main loop before each probe
-  scan, with the scans' policy: ending at or before the last accepted one ->
+  scan, with the scans' policy: no beams, more than ``feeder.MAX_BEAMS``, an angle or a range
+  beyond the bounds above -> ``lidar_rejected_empty`` / ``_beams`` / ``_angles`` /
+  ``_ranges``; ending at or before the last accepted one ->
   ``lidar_rejected_order``; later than the odometry's clock can show by now ->
   ``lidar_rejected_future``; before the oldest odometry buffered, or more than
   ``max_scan_age_s`` before the newest odometry -> ``lidar_rejected_stale``; a full ring drops
@@ -42,6 +50,9 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   engine counts ``lidar_scans_used`` (one at most per update, see ``mcl.lidar``) and
   ``lidar_scans_unused``. The filter casts from its own ``lidar_mount``; a scan whose
   ``mount`` differs is counted in ``lidar_mount_mismatch`` (logged once).
+- A ``srv/loc/set_pose`` request off the map, with a yaw beyond ``MAX_ABS_ANGLE_RAD`` or a
+  sigma beyond the map's extent (``feeder.set_pose_problem``) gets an ErrorReply
+  ``bad_request``: ``requests_refused_set_pose``.
 - A non-finite estimate is never published: ``poses_non_finite`` counts the skipped ones.
 
 Poses on ``loc/pose``. At each filter update: the estimate (the heaviest particle cluster's
@@ -109,7 +120,10 @@ from services.localiser.feeder import (
     ScanRing,
     engine_lidar,
     engine_scan,
+    lidar_problem,
     ns_to_s,
+    scan_problem,
+    set_pose_problem,
 )
 from services.localiser.params import InitialPoseParams, LocaliserConfig
 from services.localiser.ros2_io import LocaliserRos2
@@ -124,8 +138,12 @@ _COMMAND_WAIT_S = 5.0
 # the probe-stamp-to-pose latency is meaningful; sim stamps start near 0.
 _WALL_CLOCK_SLACK_S = 3600.0
 _SCAN_REJECTIONS = ("scans_rejected_empty", "scans_rejected_order", "scans_rejected_future",
-                    "scans_rejected_stale")  # fmt: skip
-_LIDAR_REJECTIONS = ("lidar_rejected_order", "lidar_rejected_future", "lidar_rejected_stale")
+                    "scans_rejected_stale", "scans_rejected_readings",
+                    "scans_rejected_bearings", "scans_rejected_ranges", "scans_rejected_spectra",
+                    "scans_rejected_axis")  # fmt: skip
+_LIDAR_REJECTIONS = ("lidar_rejected_order", "lidar_rejected_future", "lidar_rejected_stale",
+                     "lidar_rejected_empty", "lidar_rejected_beams", "lidar_rejected_angles",
+                     "lidar_rejected_ranges")  # fmt: skip
 _LIDAR_RING = 64  # 6.4 s of a 10 Hz lidar: drained before every probe scan
 # Engine counters reported as they are.
 _ENGINE_COUNTERS = ("readings_used", "readings_accumulated", "readings_buffered",
@@ -167,7 +185,8 @@ class LocaliserService:
             ("scans_processed", "scans_dropped_odometry", *_SCAN_REJECTIONS, "pose_seq",
              "diag_seq", "particles_seq", "reinitialisations", "poses_non_finite",
              "poses_between_updates", *_LIDAR_REJECTIONS, "lidar_accepted",
-             "lidar_mount_mismatch", "no_usable_spectra", "no_usable_spectra_alarms"), 0)  # fmt: skip
+             "lidar_mount_mismatch", "no_usable_spectra", "no_usable_spectra_alarms",
+             "requests_refused_set_pose"), 0)  # fmt: skip
         self.scan_gaps = ArrivalGaps(p.input_gap_s)
         self.odometry_gaps = ArrivalGaps(p.input_gap_s)
         self._queryables: dict[str, Any] = {}
@@ -471,6 +490,8 @@ class LocaliserService:
 
     def _lidar_rejection(self, msg: LidarScan) -> str | None:
         stamp_ns = msg.header.stamp_ns
+        if (problem := lidar_problem(msg)) is not None:
+            return f"lidar_rejected_{problem}"
         if stamp_ns <= self._last_lidar_ns:
             return "lidar_rejected_order"
         head, t = self.feeder.newest_stamp, ns_to_s(stamp_ns)
@@ -490,6 +511,8 @@ class LocaliserService:
         """The counter of the policy that rejects ``msg`` (module docstring), None to go on."""
         if msg.n_readings == 0:
             return "scans_rejected_empty"
+        if (problem := scan_problem(msg)) is not None:
+            return f"scans_rejected_{problem}"
         if stamp_ns <= self._last_stamp_ns:
             return "scans_rejected_order"
         head = self.feeder.newest_stamp
@@ -656,6 +679,7 @@ class LocaliserService:
             **{k: c[k] for k in _LIDAR_REJECTIONS},
             "lidar_mount_mismatch": c["lidar_mount_mismatch"],
             **{k: int(engine[k]) for k in _ENGINE_COUNTERS},
+            "requests_refused_set_pose": c["requests_refused_set_pose"],
             "poses_non_finite": c["poses_non_finite"],
             "poses_between_updates": c["poses_between_updates"],
             "no_usable_spectra": c["no_usable_spectra"],
@@ -732,15 +756,29 @@ class LocaliserService:
 
     def _on_set_pose(self, request: SetPoseRequest) -> Message:
         pose = np.array([request.pose.x, request.pose.y, request.pose.yaw])
-        if not self.map.in_bounds(self.map.world_to_cell(pose[None, :2]))[0]:
-            return ErrorReply(code=ERR_BAD_REQUEST, message=f"pose {pose[:2]} lies outside the map")
+        problem = self._initial_pose_problem(pose, np.sqrt(np.diag(request.covariance)))
+        if problem is not None:
+            with self._status_lock:  # Zenoh threads
+                self.counts["requests_refused_set_pose"] += 1
+            return ErrorReply(code=ERR_BAD_REQUEST, message=problem)
         return self._submit(self._reinitialise_at(pose, np.sqrt(np.diag(request.covariance))))
+
+    def _initial_pose_problem(self, pose: np.ndarray, sigma: np.ndarray) -> str | None:
+        """Why a requested initial pose is refused (off the map, or ``set_pose_problem``)."""
+        with np.errstate(all="ignore"):  # 1e308 / resolution overflows: off the map anyway
+            cell = self.map.world_to_cell(np.clip(pose[None, :2], -1e12, 1e12))
+        if not self.map.in_bounds(cell)[0]:
+            return f"pose {pose[:2]} lies outside the map"
+        extent = float(np.hypot(self.map.width, self.map.height) * self.map.resolution)
+        return set_pose_problem(pose, sigma, extent)
 
     def _on_initial_pose(self, pose: np.ndarray, sigma: np.ndarray) -> None:
         """ROS 2 /initialpose (a Zenoh thread): as srv/loc/set_pose, without a reply to wait
-        for (a pose outside the map is logged and ignored)."""
-        if not self.map.in_bounds(self.map.world_to_cell(pose[None, :2]))[0]:
-            log.warning("initial pose %s lies outside the map: ignored", np.round(pose, 3))
+        for (a pose outside the map, or refused by ``set_pose_problem``, is logged and
+        ignored)."""
+        problem = self._initial_pose_problem(pose, sigma)
+        if problem is not None:
+            log.warning("initial pose %s ignored: %s", np.round(pose, 3), problem)
             return
         self._commands.put(_Command(self._reinitialise_at(pose, sigma)))
 

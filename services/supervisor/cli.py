@@ -3,8 +3,9 @@
 The deployment file is checked completely before anything starts; an error names the file, the
 line and the key. Each service's output is forwarded prefixed with ``[name]``; its config file
 and a copy of its output go to the run folder (--log-dir, default a new temporary folder).
-SIGINT or SIGTERM stops every service (SIGINT, then SIGTERM, then SIGKILL) and exits 0; giving
-up on a service that keeps failing exits 1. Schema and examples: deploy/README.md.
+SIGINT or SIGTERM stops every service (SIGINT, then SIGTERM, then SIGKILL), stage by stage:
+sources, then the localiser, the viewer, the recorder last, and exits 0; giving up on a
+service that keeps failing (more restarts than its budget) exits 1. Schema and examples: deploy/README.md.
 
 A shipped deployment can be named without a path (sim, split, replay, secure: the package's
 copies of the repository's deploy/*.yaml). Services run in the deployment's workdir (default:
@@ -29,8 +30,9 @@ import yaml
 
 from raspectloc_common import embedded
 from raspectloc_common.errors import ConfigError
-from services.supervisor.deployment import Deployment, load_deployment
+from services.supervisor.deployment import Deployment, load_deployment, stop_stage_of
 from services.supervisor.process import LineSink
+from services.supervisor.restarts import RestartBudget
 from services.supervisor.runner import Supervisor, command_for, substitute
 
 
@@ -103,11 +105,16 @@ def plan_lines(dep: Deployment, hosts: list[str | None], run_dir: Path) -> list[
         connect = ", ".join(router.connect) or "-"
         lines.append(f"host {host or '(this one)'}: router listen {', '.join(router.listen)}; "
                      f"connect {connect}")  # fmt: skip
+        stage = stop_stage_of(dep.services)
         for i, spec in enumerate(dep.on_host(host), 1):
             r = spec.restart
             flags = [f"after {', '.join(spec.after)}" if spec.after else "no dependencies",
-                     f"restart {r.policy} (limit {r.limit}, backoff {r.backoff_s:g} s)",
-                     f"health timeout {spec.health_timeout_s:g} s"]  # fmt: skip
+                     f"restart {r.policy} ({RestartBudget(r).describe()}, backoff "
+                     f"{r.backoff_s:g} s)",
+                     f"health timeout {spec.health_timeout_s:g} s",
+                     f"stop stage {stage[spec.name]}"]  # fmt: skip
+            if spec.on_dependency_restart != "ignore":
+                flags.append(f"on dependency restart: {spec.on_dependency_restart}")
             if spec.exit_with:
                 flags.append("exit_with")
             lines.append(f"  {i}. {spec.name} ({spec.kind}): " + "; ".join(flags))

@@ -23,7 +23,7 @@ from raspectloc_common import embedded, keys
 from raspectloc_common.bus import BusConfig
 from raspectloc_common.errors import ConfigError
 from services.supervisor._located import KeyPath, Located, load_located
-from services.supervisor.security import ACCESS_RIGHTS, Access, Security, TlsIdentity
+from services.supervisor.security import ACCESS_FIELDS, Access, Security, TlsIdentity
 
 KINDS = ("probe", "odometry", "localiser", "viewer", "recorder", "replay")
 """Service kinds: each runs as ``raspectloc <kind> --config FILE --name NAME``."""
@@ -54,9 +54,19 @@ _ROUTER = {"listen", "connect", "identity", "lease_s", "reconnect_max_s"}
 _HOST = {"router", "services"}
 _SERVICE = {
     "kind", "config", "after", "restart", "exit_with", "health_timeout_s", "stop_timeout_s",
-    "command", "optional", "shared", "identity",
+    "command", "optional", "shared", "identity", "on_dependency_restart", "stop_after", "robot",
 }  # fmt: skip
-_RESTART = {"policy", "limit", "backoff_s", "backoff_max_s"}
+_RESTART = {"policy", "burst", "limit", "interval_s", "backoff_s", "backoff_max_s", "reset_after_s"}
+
+ON_DEPENDENCY_RESTART = ("ignore", "notify", "restart")
+"""What a service does when one of its ``after`` dependencies (on its host) is restarted."""
+
+STOP_RANK: Mapping[str, int] = {
+    "probe": 0, "odometry": 0, "replay": 0, "localiser": 1, "viewer": 2, "recorder": 3,
+}  # fmt: skip
+"""Stop stage of each kind: sources first, then the localiser, then the viewer, the recorder
+last (after the others have exited, so it records what they published). A service with only a
+``command`` (no kind) is stage 1. ``stop_after`` moves a service to a later stage."""
 
 
 @dataclass(frozen=True)
@@ -65,12 +75,23 @@ class RestartSpec:
 
     policy: Literal["on-failure", "always", "never"] = "on-failure"
     """on-failure: restart after a non-zero exit or a lost health token; always: also after 0."""
-    limit: int = 3
-    """Restarts allowed over the whole run; one more failure gives up on the deployment."""
+    burst: int = 3
+    """Restarts allowed within ``interval_s`` (systemd's StartLimitBurst; YAML ``burst`` or its
+    older name ``limit``); one more failure in that window gives up on the deployment."""
+    interval_s: float = math.inf
+    """Window the restarts are counted in [s] (systemd's StartLimitIntervalSec); inf = the
+    whole run (what ``limit`` alone always meant)."""
     backoff_s: float = 0.5
     """Wait before the first restart [s]; doubled for each further restart."""
     backoff_max_s: float = 10.0
     """Longest wait between restarts [s]."""
+    reset_after_s: float = 60.0
+    """After this long healthy (ready) the next failure waits ``backoff_s`` again [s]."""
+
+    @property
+    def limit(self) -> int:
+        """The older name of ``burst``."""
+        return self.burst
 
 
 @dataclass(frozen=True)
@@ -92,6 +113,16 @@ class ServiceSpec:
     optional: bool = False
     identity: str | None = None
     """TLS identity it connects with (secure deployments; default: its host router's)."""
+    on_dependency_restart: Literal["ignore", "notify", "restart"] = "ignore"
+    """When a service of its ``after`` list (on its host) is restarted: ignore; notify (a log
+    line and a message on ``<root>/@supervisor/<name>`` once the dependency is ready again);
+    restart (stopped at once, started again once the dependency is ready, not counted as a
+    failure of its own)."""
+    stop_after: tuple[str, ...] = ()
+    """Services (on its host) that must have exited before it is stopped (besides STOP_RANK)."""
+    root: str | None = None
+    """Its own key root ``rsl/<robot>`` (``robot:`` on the service; a fleet's services of
+    several robots behind one router, docs/fleet.md); None = the deployment's root."""
 
 
 @dataclass(frozen=True)
@@ -114,9 +145,23 @@ class Deployment:
     def hosts(self) -> tuple[str, ...]:
         return tuple(h for h in self.routers if h is not None)
 
+    @property
+    def roots(self) -> tuple[str, ...]:
+        """Every key root in use: the deployment's, then the services' own (``robot:``)."""
+        own = [s.root for s in self.services.values() if s.root]
+        return tuple(dict.fromkeys([self.root, *own]))
+
     def on_host(self, host: str | None) -> list[ServiceSpec]:
         """Services this host's supervisor starts, in start order."""
         return [s for s in self.services.values() if host is None or s.host == host]
+
+    def stop_stages(self, host: str | None) -> list[list[ServiceSpec]]:
+        """This host's services in stop order: stage by stage (see ``stop_stage_of``)."""
+        stage = stop_stage_of(self.services)
+        specs = self.on_host(host)
+        return [
+            [s for s in specs if stage[s.name] == n] for n in sorted({stage[s.name] for s in specs})
+        ]
 
     def client_bus(self, host: str | None, service: str | None = None) -> dict[str, Any]:
         """The ``bus:`` section a service on ``host`` gets: client of that host's router.
@@ -125,13 +170,13 @@ class Deployment:
         (``service`` given and with its own ``identity:``) or else of the host router's.
         """
         router = self.routers[host]
+        spec = self.services.get(service) if service is not None else None
         bus: dict[str, Any] = {
             "mode": "client",
             "connect": [_client_endpoint(router.listen[0])],
-            "root": self.root,
+            "root": (spec.root if spec is not None else None) or self.root,
         }
         if self.security is not None:
-            spec = self.services.get(service) if service is not None else None
             identity = (spec.identity if spec else None) or self.security.router_identity[host]
             bus["options"] = {"transport/link/tls": self.security.tls(identity, router=False)}
         return bus
@@ -153,6 +198,30 @@ class Deployment:
                     f"{self.path}: security.identities.{name}.key: {ident.key} not found "
                     f"(host {host or '(this one)'} needs it; make it with raspectloc certs)"
                 )
+
+
+def stop_stage_of(services: Mapping[str, ServiceSpec]) -> dict[str, int]:
+    """Service name -> stop stage: the kind's ``STOP_RANK`` (1 for a command-only service),
+    later than every service of its ``stop_after`` on the same host. Stages stop one after
+    the other. ``ValueError`` naming the services on a ``stop_after`` cycle."""
+    stage: dict[str, int] = {}
+    visiting: list[str] = []
+
+    def visit(name: str) -> int:
+        if name in stage:
+            return stage[name]
+        if name in visiting:
+            raise ValueError(" -> ".join([*visiting[visiting.index(name) :], name]))
+        visiting.append(name)
+        spec = services[name]
+        deps = [d for d in spec.stop_after if d in services and services[d].host == spec.host]
+        stage[name] = max([STOP_RANK.get(spec.kind, 1), *(visit(d) + 1 for d in deps)])
+        visiting.pop()
+        return stage[name]
+
+    for name in services:
+        visit(name)
+    return stage
 
 
 def _client_endpoint(listen: str) -> str:
@@ -324,6 +393,14 @@ class _Validator:
                            "service 'optional: true' to run without it)")  # fmt: skip
         config = self.config(at, body, kind, scenario, workdir)
         restart = self.restart(at + ("restart",), body.get("restart"))
+        after = self.str_list(at + ("after",), body.get("after"))
+        on_dep = body.get("on_dependency_restart", "ignore")
+        if on_dep not in ON_DEPENDENCY_RESTART:
+            raise self.err(at + ("on_dependency_restart",),
+                           f"{on_dep!r} is not one of {', '.join(ON_DEPENDENCY_RESTART)}")  # fmt: skip
+        if on_dep != "ignore" and not after:
+            raise self.err(at + ("on_dependency_restart",),
+                           "needs an 'after' list (the dependencies it reacts to)")  # fmt: skip
         exit_with = body.get("exit_with", False)
         if not isinstance(exit_with, bool):
             raise self.err(at + ("exit_with",), f"expected true or false, got {exit_with!r}")
@@ -331,8 +408,7 @@ class _Validator:
             raise self.err(at + ("exit_with",), "an exit_with service cannot use policy 'always'")
         return ServiceSpec(
             name=name, kind=kind, config=config,
-            after=self.str_list(at + ("after",), body.get("after")),
-            restart=restart, exit_with=exit_with,
+            after=after, restart=restart, exit_with=exit_with,
             health_timeout_s=self.number(at + ("health_timeout_s",),
                                          body.get("health_timeout_s", 30.0), 0.1),
             stop_timeout_s=self.number(at + ("stop_timeout_s",),
@@ -340,7 +416,17 @@ class _Validator:
             command=command, optional=optional,
             identity=None if body.get("identity") is None
             else self.chunk(at + ("identity",), body["identity"], "identity"),
+            on_dependency_restart=on_dep,
+            stop_after=self.str_list(at + ("stop_after",), body.get("stop_after")),
+            root=None if body.get("robot") is None else self.robot_root(at + ("robot",), body["robot"]),
         )  # fmt: skip
+
+    def robot_root(self, at: KeyPath, robot: Any) -> str:
+        """``rsl/<robot>`` of a service's own ``robot:`` (one safe chunk)."""
+        try:
+            return keys.root_for(robot)
+        except ConfigError as e:
+            raise self.err(at, str(e)) from None
 
     def config(self, at: KeyPath, body: Mapping[str, Any], kind: str, scenario, workdir: Path):
         config = self.paths(
@@ -397,11 +483,19 @@ class _Validator:
         policy = raw.get("policy", "on-failure")
         if policy not in ("on-failure", "always", "never"):
             raise self.err(at + ("policy",), f"{policy!r} is not on-failure, always or never")
+        if "burst" in raw and "limit" in raw:
+            raise self.err(at + ("limit",), "give 'burst' or its older name 'limit', not both")
+        burst_key = "limit" if "limit" in raw else "burst"
+        interval = raw.get("interval_s", math.inf)
+        if isinstance(interval, bool) or not isinstance(interval, int | float) or interval <= 0:
+            raise self.err(at + ("interval_s",), f"expected a number > 0 [s], got {interval!r}")
         return RestartSpec(
             policy=policy,
-            limit=int(self.number(at + ("limit",), raw.get("limit", 3), 0, integer=True)),
+            burst=int(self.number(at + (burst_key,), raw.get(burst_key, 3), 0, integer=True)),
+            interval_s=float(interval),
             backoff_s=self.number(at + ("backoff_s",), raw.get("backoff_s", 0.5), 0.0),
             backoff_max_s=self.number(at + ("backoff_max_s",), raw.get("backoff_max_s", 10.0), 0),
+            reset_after_s=self.number(at + ("reset_after_s",), raw.get("reset_after_s", 60.0), 0),
         )
 
     def order(self, services: Mapping[str, ServiceSpec], skipped: set[str]) -> list[str]:
@@ -429,7 +523,20 @@ class _Validator:
 
         for name in services:
             visit(name)
+        self.stop_order(services, skipped)
         return done
+
+    def stop_order(self, services: Mapping[str, ServiceSpec], skipped: set[str]) -> None:
+        """``stop_after`` names known services and has no cycle (see ``stop_stage_of``)."""
+        for name, spec in services.items():
+            for i, dep in enumerate(spec.stop_after):
+                if dep not in services and dep not in skipped:
+                    raise self.err(("services", name, "stop_after", i), f"no service named {dep!r}")
+        try:
+            stop_stage_of(services)
+        except ValueError as e:
+            first = str(e).split(" -> ")[0]
+            raise self.err(("services", first, "stop_after"), f"stop cycle: {e}") from None
 
     # ------------------------------------------------------------------ routers and hosts
 
@@ -521,7 +628,10 @@ class _Validator:
         for name, body in self.mapping(at + ("access",), raw.get("access"), None).items():
             if name not in identities:
                 raise self.err(at + ("access", name), f"{name!r} is not under identities")
-            body = self.mapping(at + ("access", name), body, set(ACCESS_RIGHTS))
+            body = self.mapping(at + ("access", name), body, set(ACCESS_FIELDS))
+            for i, robot in enumerate(self.str_list(at + ("access", name, "robots"),
+                                                    body.get("robots", []))):  # fmt: skip
+                self.chunk(at + ("access", name, "robots", i), robot, "robot")
             access[name] = Access(**{
                 k: tuple(self.key_expr(at + ("access", name, k, i), e)
                          for i, e in enumerate(self.str_list(at + ("access", name, k), v)))

@@ -4,11 +4,17 @@
 may send; it renders the ``transport/link/tls`` settings of a session and the ``access_control``
 of a router. The YAML is validated in ``deployment.py``; this module only maps the validated
 model onto Zenoh's configuration.
+
+Fleets: an identity whose access names ``robots`` is confined to those robots' key roots
+(``keys.root_for(robot)``): it may send, read and subscribe there and nowhere else, so robot
+A's certificate can neither publish on, call, serve, nor even read robot B's keys on a router
+they share (tests/services/test_fleet_isolation.py). An identity without ``robots`` works under
+the deployment's own root, as before.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,12 +27,14 @@ ACL_MESSAGES = (
 )  # fmt: skip
 """Every message type Zenoh's access control filters."""
 _SUBSCRIBE = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
-ACCESS_RIGHTS = {
+ACCESS_RIGHTS: dict[str, tuple[str, ...]] = {
     "publish": ("put", "delete"),
     "serve": ("declare_queryable", "reply"),
     "call": ("query",),
 }
 """Access entry field -> the ingress messages it allows on its keys."""
+ACCESS_FIELDS = (*ACCESS_RIGHTS, "robots")
+"""Every field of an access entry (``security.access.<identity>`` in a deployment)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +56,17 @@ class Access:
     """Keys it may answer queries on (declare a queryable, reply)."""
     call: tuple[str, ...] = ()
     """Keys it may query."""
+    robots: tuple[str, ...] = ()
+    """Robots whose key roots (``rsl/<robot>``) the keys above are under, and the only roots
+    it may read; empty = the deployment's root (and it reads everything there)."""
+
+    def __post_init__(self) -> None:
+        for robot in self.robots:
+            keys.validate_chunk(robot, "robot")
+
+    def roots(self, default: list[str]) -> list[str]:
+        """The key roots this entry applies to (``default``: the deployment's)."""
+        return [keys.root_for(r) for r in self.robots] or list(default)
 
 
 @dataclass(frozen=True)
@@ -75,36 +94,55 @@ class Security:
             tls.update(listen_certificate=cert, listen_private_key=key)
         return tls
 
-    def acl(self, root: str) -> dict[str, Any]:
+    def acl(self, root: str | Sequence[str]) -> dict[str, Any]:
         """Zenoh ``access_control`` for a router: deny by default; known identities may read.
+
+        ``root``: the deployment's key root, or several (a deployment whose services work
+        under several robots' roots): an identity not confined to ``robots`` works under all.
 
         Each identity may send what its ``access`` entry allows, declare the health tokens of
         the services using it, and, as a host's router identity, all that its host's services
-        may (the next router sees the relayed traffic as coming from that router).
+        may (the next router sees the relayed traffic as coming from that router). An identity
+        confined to ``robots`` reads and subscribes only under their roots (module docstring);
+        the others read everything under ``root``.
         """
-        everything = [keys.join(root, "**"), keys.join(root, keys.HEALTH + "/**")]
+        default = [root] if isinstance(root, str) else list(root)
         rules = [
-            _rule("read", ACL_MESSAGES, "egress", everything),
-            _rule("subscribe", _SUBSCRIBE, "ingress", everything),
+            _rule("read", ACL_MESSAGES, "egress", _everything(default)),
+            _rule("subscribe", _SUBSCRIBE, "ingress", _everything(default)),
         ]
+        confined = {n for n, a in self.access.items() if a.robots}
+        for name in sorted(confined):
+            scope = _everything(self.access[name].roots(default))
+            rules.append(_rule(f"{name}/read", ACL_MESSAGES, "egress", scope))
+            rules.append(_rule(f"{name}/subscribe", _SUBSCRIBE, "ingress", scope))
         for name, access in self.access.items():
+            roots = access.roots(default)
             for what, messages in ACCESS_RIGHTS.items():
-                exprs = [keys.join(root, k) for k in getattr(access, what)]
+                exprs = [keys.join(r, k) for r in roots for k in getattr(access, what)]
                 if exprs:
                     rules.append(_rule(f"{name}/{what}", messages, "ingress", exprs))
         for name in self.identities:
             services = sorted(self.services_of.get(name, set()))
+            roots = self.access[name].roots(default) if name in self.access else default
             if services:
-                health = [keys.join(root, f"{keys.HEALTH}/{s}") for s in services]
+                health = [keys.join(r, f"{keys.HEALTH}/{s}") for r in roots for s in services]
                 rules.append(_rule(f"{name}/health", ("liveliness_token",), "ingress", health))
         policies = []
         for name in self.identities:
             carried = {name} | self.carries.get(name, set())
+            shared = ["read", "subscribe"] if carried - confined else []
             own = [r["id"] for r in rules[2:] if r["id"].partition("/")[0] in carried]
-            policies.append({"rules": ["read", "subscribe", *own], "subjects": [name]})
+            policies.append({"rules": [*shared, *own], "subjects": [name]})
         subjects = [{"id": n, "cert_common_names": [n]} for n in self.identities]
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}  # fmt: skip
+
+
+def _everything(roots: list[str]) -> list[str]:
+    """Key expressions of every key under ``roots``, health tokens included (``**`` does not
+    match a chunk starting with ``@``)."""
+    return [e for r in roots for e in (keys.join(r, "**"), keys.join(r, keys.HEALTH + "/**"))]
 
 
 def _rule(rid: str, messages: tuple[str, ...], flow: str, exprs: list[str]) -> dict[str, Any]:

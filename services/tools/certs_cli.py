@@ -1,6 +1,6 @@
 """Make a certificate authority and one key + certificate per identity for a secure deployment.
 
-    raspectloc certs --out certs --identity robot --identity base --identity viewer \\
+    raspectloc certs --out certs --identity turtle1 --identity base --identity viewer \\
         --host base-station.local --host 10.0.0.2
 
 writes into ``certs/``::
@@ -10,6 +10,8 @@ writes into ``certs/``::
 
 Each identity's certificate has the identity as its common name (CN): Zenoh's access control
 matches it (``cert_common_names`` in deploy/secure.yaml), so the name says who a session is.
+A robot's identity is named after the robot (``turtle1``; one per robot of a fleet): its
+access entry confines it to its own key root (``robots: [turtle1]``, deploy/README.md).
 The certificates are valid for the names ``localhost``, ``127.0.0.1`` and every ``--host``
 (a router's listen address must be one of them when clients check names), for both TLS
 server and client use (a router listens and connects with the same certificate). Keys are

@@ -51,12 +51,12 @@ def test_locate_prefers_the_path_then_the_embedded_entry(
 
 def test_deployment_names(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    assert embedded.deployments() == ["replay", "ros2", "secure", "sim", "split"]
+    assert embedded.deployments() == ["fleet", "replay", "ros2", "secure", "sim", "split"]
     assert embedded.deployment("sim") == REPO / "deploy" / "sim.yaml"
     assert embedded.deployment("deploy/split.yaml") == REPO / "deploy" / "split.yaml"
     (tmp_path / "sim").write_text("deployment: mine\n")
     assert embedded.deployment("sim") == Path("sim")
-    with pytest.raises(ConfigError, match=r"^sim\.yaml: no such deployment file.*one of: replay"):
+    with pytest.raises(ConfigError, match=r"^sim\.yaml: no such deployment file.*one of: fleet, replay"):
         embedded.deployment("sim.yaml")
 
 

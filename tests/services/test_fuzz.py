@@ -1,8 +1,8 @@
 """Bad payloads (issue 7, item 1): a fuzzer beside a running sim deployment.
 
 deploy/sim.yaml runs under the supervisor on loopback (localiser, probe, odometry, recorder,
-viewer). Once the localiser has converged, a fuzzer session publishes over 100,000 invalid
-payloads (mutations of valid encoded messages: truncations, bit flips, wrong schema version,
+viewer). Once the localiser has converged, a fuzzer session publishes 100,000 invalid
+payloads (20,000 in the suite; mutations of valid encoded messages: truncations, bit flips, wrong schema version,
 wrong field values, other message types, wrong encodings, random bytes, oversized) on every key
 a service subscribes to, and sends malformed requests to every queryable. Each payload is
 checked locally to be one the receiver must reject (a mutation that still decodes is drawn
@@ -40,7 +40,9 @@ from services.supervisor.local import local_sim_deployment
 from tests.services.deploy_helpers import Supervisor
 
 SEED = 20261214
-N_PAYLOADS = 100_000
+N_PAYLOADS = 100_000 if os.environ.get("RASPECTLOC_RELIABILITY_OUT") else 20_000
+"""The issue's 100,000 when benchmarks/reliability.py runs the test for the report; 20,000 in
+the suite (every category of every key still many times over; the suite's budget is 10 min)."""
 N_QUERIES = 400  # per queryable
 PUBLISH_S = 12.0  # spread the payloads over this long (pauses between batches)
 BIG_OVERSIZED = 2  # oversized payloads per key of a type whose limit is in MiB

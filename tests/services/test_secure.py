@@ -47,6 +47,10 @@ from tests.services.probe.harness import Collector, Health, Service, bus_section
 
 START = (1.5, 7.5, 0.0)  # the route's first waypoint, heading along the corridor
 INTRUDER_POSE = (36.0, 12.0, 1.0)  # in the map, far from the route start: a jump would show
+# The robot's name, unique per test run (its key root rsl/<ROBOT>); deploy/secure.yaml names the
+# robot's identity after the robot (turtle1 there), so the test's robot identity is ROBOT too.
+ROBOT = f"s{os.getpid()}x{time.monotonic_ns() % 10**9}"
+SHIPPED_ROBOT = "turtle1"
 
 
 def _tls(certs: Path, identity: str | None, ca: Path | None = None) -> dict:
@@ -65,10 +69,16 @@ def _client(endpoint: str, root: str, tls: dict | None) -> BusConfig:
 def _secure_file(tmp: Path, certs: Path) -> tuple[Path, str, str, str]:
     """deploy/secure.yaml on loopback: (file, base endpoint, robot endpoint, root)."""
     data = yaml.safe_load((REPO / "deploy" / "secure.yaml").read_text())
-    robot = f"s{os.getpid()}x{time.monotonic_ns() % 10**9}"
     base_ep, robot_ep = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
-    data |= {"workdir": str(REPO), "robot": robot}
-    data["security"]["certs"] = str(certs)
+    data |= {"workdir": str(REPO), "robot": ROBOT}
+    security = data["security"]
+    security["certs"] = str(certs)
+    # The robot's identity is named after the robot and confined to its root: rename it.
+    security["identities"] = [ROBOT if i == SHIPPED_ROBOT else i for i in security["identities"]]
+    access = security["access"].pop(SHIPPED_ROBOT)
+    assert access["robots"] == [SHIPPED_ROBOT]
+    security["access"][ROBOT] = access | {"robots": [ROBOT]}
+    data["hosts"]["robot"]["router"]["identity"] = ROBOT
     hosts = data["hosts"]
     del hosts["viewer"], data["services"]["viewer"]  # the test is the viewer
     hosts["base"]["router"]["listen"] = [base_ep]
@@ -83,14 +93,14 @@ def _secure_file(tmp: Path, certs: Path) -> tuple[Path, str, str, str]:
     services["odometry"]["config"]["sim"]["speed"] = 1.0  # the 65 s tour outlasts the test
     path = tmp / "secure.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path, base_ep, robot_ep, f"rsl/{robot}"
+    return path, base_ep, robot_ep, f"rsl/{ROBOT}"
 
 
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory) -> tuple[Path, Path]:
     """(folder of the deployment's CA and identities, folder of another CA's 'viewer')."""
     good = tmp_path_factory.mktemp("certs")
-    generate(good, ["robot", "base", "viewer", "stranger"])
+    generate(good, [ROBOT, "base", "viewer", "stranger"])
     other = tmp_path_factory.mktemp("other-ca")
     generate(other, ["viewer"], ca_name="other-ca")
     return good, other
@@ -195,7 +205,7 @@ def _intruder_checks(viewer, base, stranger, good, base_ep, root, figures) -> No
     assert math.hypot(last.x - INTRUDER_POSE[0], last.y - INTRUDER_POSE[1]) > 10.0
     assert not stranger_poses.of("pose")  # a name the ACL does not know may not even read
     # control: the same garbage from the robot's identity is delivered (and rejected)
-    with open_session(_client(base_ep, root, _tls(good, "robot"))) as robot:
+    with open_session(_client(base_ep, root, _tls(good, ROBOT))) as robot:
         raw = robot.raw_publisher(keys.PROBE_SCAN, ProbeScan.ENCODING)
         for _ in range(5):
             raw.put(b"\x00robot")

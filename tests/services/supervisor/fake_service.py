@@ -1,14 +1,18 @@
 """A stand-in service for supervisor tests: joins the bus, declares its health token, and can be
-told to crash, hang, finish or spawn a grandchild.
+told to crash, hang, finish or spawn a grandchild; with ``watch_supervisor`` it records the
+supervisor's events on ``<root>/@supervisor/<name>`` (on_dependency_restart: notify).
 
 Run as ``python -m tests.services.supervisor.fake_service --config FILE --name NAME``. FILE holds
 the ``bus:`` section and one more section (any name) with the fields of ``FakeParams``. Every
-start and clean stop is appended to ``events`` as ``<name> <event> <pid> <monotonic ns>``.
+start and clean stop is appended to ``events`` as ``<name> <event> <pid> <monotonic ns>``
+(a supervisor event as ``<name> notified:<event> ...``; the start as ``start`` or, when
+``RASPECTLOC_RESTART`` > 0, also ``restart<n>``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -41,6 +45,8 @@ class FakeParams:
     ignore_sigint: bool = False
     grandchild: bool = False
     """Start a long ``sleep`` grandchild (its pid is recorded as event 'grandchild')."""
+    watch_supervisor: bool = False
+    """Record the supervisor's events on ``@supervisor/<name>`` as ``notified:<event>``."""
 
 
 def _event(params: FakeParams, name: str, what: str, pid: int | None = None) -> None:
@@ -77,11 +83,18 @@ def main() -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     start_no = _starts(params, args.name) + 1
     _event(params, args.name, "start")
+    if (restart := os.environ.get("RASPECTLOC_RESTART", "0")) != "0":
+        _event(params, args.name, f"restart{restart}")
     print(f"fake {args.name} start {start_no}", flush=True)
     if params.grandchild:
         kid = subprocess.Popen(["sleep", "300"])
         _event(params, args.name, "grandchild", kid.pid)
     with open_session(bus_cfg) as bus:
+        if params.watch_supervisor:
+            bus.subscribe_raw(
+                f"@supervisor/{args.name}",
+                lambda s: _event(params, args.name, "notified:" + json.loads(s.payload)["event"]),
+            )
         if stop.wait(params.start_delay_s):
             return 0
         token = bus.liveliness_token(args.name)

@@ -65,5 +65,5 @@ def test_a_shipped_deployment_is_named_without_a_path(
     assert cli.run(args("sim", dry_run=True)) == 0  # a file of that name wins
     assert "deployment mine" in capsys.readouterr().out
     with pytest.raises(ConfigError, match=r"simm: no such deployment file, and not a shipped "
-                       r"deployment \(one of: replay, ros2, secure, sim, split\)"):  # fmt: skip
+                       r"deployment \(one of: fleet, replay, ros2, secure, sim, split\)"):  # fmt: skip
         cli.run(args("simm", dry_run=True))

@@ -272,7 +272,7 @@ def certs(tmp_path_factory) -> Path:
     from services.tools.certs_cli import generate
 
     folder = tmp_path_factory.mktemp("dep") / "certs"
-    generate(folder, ["robot", "base", "viewer"])
+    generate(folder, ["robot", "turtle1", "base", "viewer"])  # turtle1: deploy/secure.yaml
     return folder
 
 
@@ -366,7 +366,7 @@ def test_shipped_secure_deployment_validates(tmp_path, certs, monkeypatch) -> No
     data["workdir"], data["security"]["certs"] = str(REPO), str(certs)
     dep = load_deployment(write(tmp_path, yaml.safe_dump(data, sort_keys=False)))
     assert dep.hosts == ("base", "robot", "viewer")
-    assert dep.security.router_identity == {"base": "base", "robot": "robot", "viewer": "viewer"}
+    assert dep.security.router_identity == {"base": "base", "robot": "turtle1", "viewer": "viewer"}
     acl = dep.routers["base"].options["access_control"]
     policies = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
     assert set(policies["viewer"]) == {"read", "subscribe", "viewer/call", "viewer/health"}
