@@ -140,9 +140,12 @@ class Security:
 
 
 def _everything(roots: list[str]) -> list[str]:
-    """Key expressions of every key under ``roots``, health tokens included (``**`` does not
-    match a chunk starting with ``@``)."""
-    return [e for r in roots for e in (keys.join(r, "**"), keys.join(r, keys.HEALTH + "/**"))]
+    """Key expressions of every key under ``roots``, health tokens and the supervisor's notices
+    included (``**`` does not match a chunk starting with ``@``)."""
+    verbatim = (keys.HEALTH, keys.SUPERVISOR)
+    return [
+        e for r in roots for e in (keys.join(r, "**"), *(keys.join(r, v + "/**") for v in verbatim))
+    ]
 
 
 def _rule(rid: str, messages: tuple[str, ...], flow: str, exprs: list[str]) -> dict[str, Any]:

@@ -299,6 +299,9 @@ def test_secure_routers_and_clients_get_tls_and_access_control(tmp_path, certs) 
     assert rules["robot/publish"]["key_exprs"] == ["test/dep/probe/scan", "test/dep/odom"]
     assert rules["robot/publish"]["flows"] == ["ingress"]
     assert rules["read"]["flows"] == ["egress"]
+    # '**' matches no '@' chunk: health tokens and the supervisor's notices are named apart.
+    assert rules["read"]["key_exprs"] == rules["subscribe"]["key_exprs"] == [
+        "test/dep/**", "test/dep/@health/**", "test/dep/@supervisor/**"]  # fmt: skip
     assert set(policies["viewer"]) == {"read", "subscribe", "viewer/call", "viewer/health"}
     assert rules["viewer/health"]["key_exprs"] == ["test/dep/@health/view"]
     # the base router relays its viewer service: the next router sees it as 'base'
