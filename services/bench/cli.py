@@ -5,6 +5,7 @@ raspectloc bench speed --dataset DIR [--repeats 3] [--no-distributed] ...
 raspectloc bench global [--dataset DIR] [--seeds 0..9] [--kidnap-maps hotel] ...
 raspectloc bench world --dataset DIR [--tours 0 1 2] [--seeds 0 1 2] [--settings ...] ...
 raspectloc bench realism --dataset DIR [--tours 0 1 2] [--seeds 0 1 2] [--global-seeds 10] ...
+raspectloc bench mapping --dataset DIR [--tours 0 2] [--seeds 0 1 2] [--worlds ...] ...
 
 Each writes a dated markdown report (default benchmarks/reports/<date>-bench-<name>.md) that
 starts with the full command that regenerates it, raw results as JSON lines beside it, and
@@ -23,6 +24,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "speed": ("services.bench.speed", "filter wall time, per-update latency, memory, end-to-end"),
     "world": ("services.bench.world", "material identification and accuracy when the world is not the map"),
     "realism": ("services.bench.realism", "the filter per setting and discrepancy, labels, NEES, global (issue 12)"),
+    "mapping": (
+        "services.bench.mapping",
+        "a material map learned from a mapping run against the painted map (issue 15)",
+    ),
 }
 
 

@@ -7,12 +7,15 @@ raspectloc map make-hotel OUT [--seed N]
 raspectloc map import-occupancy MAP.yaml OUT [--axis MIN MAX N]
 raspectloc map export-occupancy DIR OUT.yaml [--format pgm|png]
 raspectloc map label DIR --image LABELS.png --legend LEGEND.yaml [--out OUT]
-raspectloc map render DIR OUT.png [--no-legend] [--scale N]
+raspectloc map render DIR OUT.png [--no-legend] [--scale N] [--confidence]
+raspectloc map learn RECORDING.mcap --map DIR OUT [--poses TUM|loc/pose|sim/truth] [--library DIR]
 
 Your own building: import the SLAM map (ROS map_server YAML + PGM/PNG) with import-occupancy
 (obstacles of material "unknown"), paint the materials in colours on a copy of the map image,
 write a legend (one line per material, "wall: [0, 0, 0]"; or {colour, spectrum, notes}), run
-label, check the result with render. Formats: raspectloc_common.occupancy.
+label, check the result with render. Formats: raspectloc_common.occupancy. Or drive a mapping
+run with known poses and let learn label the walls from the probe's own readings
+(raspectloc_common.map_learn).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -83,13 +87,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("png", help="image to write (PNG)")
     p.add_argument("--no-legend", action="store_true", help="the map only, no legend panel")
     p.add_argument("--scale", type=int, default=1, help="pixels per cell (default 1)")
+    p.add_argument("--confidence", action="store_true",
+                   help="shade each learned cell by its confidence (learned.npz of `map learn`): "
+                   "full colour at 1, pale towards 0")  # fmt: skip
+    _add_learn(sub)
+
+
+def _add_learn(sub) -> None:
+    from raspectloc_common.similarity import FUNCTIONS
+
+    p = sub.add_parser(
+        "learn",
+        help="label an occupancy map's walls from a mapping run's probe readings",
+        description="Cast every usable probe reading of RECORDING from its pose into the map's "
+        "occupancy grid, collect the spectra that hit each wall segment and label the segment "
+        "with the library material that explains them best (the filter's preprocessing, "
+        "similarity and beam model), or with a new material (its mean spectrum added to the "
+        "library) when none does. Cells never observed keep 'unknown'. OUT gets the map folder "
+        "plus learned.npz (per-cell confidence, readings behind each label) and learned.yaml. "
+        "The rule: raspectloc_common.map_learn.",
+    )
+    p.add_argument("recording", help="MCAP recording of the mapping run (probe/scan messages)")
+    p.add_argument("out", help="map folder to write")
+    p.add_argument("--map", required=True, dest="mapdir",
+                   help="occupancy map folder (e.g. from import-occupancy)")  # fmt: skip
+    p.add_argument("--poses", default="auto",
+                   help="where the poses come from: a TUM file (a SLAM trajectory), loc/pose "
+                   "(the localiser's, recorded) or sim/truth (the simulator's); default: "
+                   "loc/pose if recorded, else sim/truth")  # fmt: skip
+    p.add_argument("--library", help="take the spectral library from this folder: a library "
+                   "folder (library.yaml) or a map folder (default: the map's own)")  # fmt: skip
+    p.add_argument("--function", choices=FUNCTIONS, default=None,
+                   help="spectral similarity (default modl2, the filter's)")  # fmt: skip
+    p.add_argument("--max-range", type=float, default=None, help="probe range [m] (default 12)")
+    p.add_argument("--probe-mount", nargs=3, type=float, metavar=("X", "Y", "YAW"), default=None,
+                   help="probe pose on the base [m m rad] (default 0 0 0)")  # fmt: skip
+    p.add_argument("--params", help="YAML with LearnParams fields (docs/parameters.md)")
 
 
 def run(args: argparse.Namespace) -> int:
     return {
         "import-cvssp": _import, "show": _show, "query": _query, "make-hotel": _hotel,
         "import-occupancy": _import_occupancy, "export-occupancy": _export_occupancy,
-        "label": _label, "render": _render,
+        "label": _label, "render": _render, "learn": _learn,
     }[args.action](args)  # fmt: skip
 
 
@@ -156,13 +196,110 @@ def _render(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     m = MaterialMap.load(args.dir)
-    picture = render_picture(m, legend=not args.no_legend, scale=args.scale)
+    confidence = None
+    if args.confidence:
+        from raspectloc_common.map_learn import read_learned_layers
+
+        confidence = read_learned_layers(args.dir, m)["confidence"]
+    picture = render_picture(m, legend=not args.no_legend, scale=args.scale, confidence=confidence)
     try:
         picture.save(args.png, format="PNG")
     except OSError as err:
         raise MapError(f"{args.png}: cannot write: {err.strerror or err}") from err
     print(f"wrote {args.png}: {picture.width} x {picture.height} pixels")
     return 0
+
+
+def _learn(args: argparse.Namespace) -> int:
+    from collections import Counter
+    from dataclasses import replace
+
+    from raspectloc_common import keys
+    from raspectloc_common import map_learn as ml
+    from raspectloc_common.config import from_mapping, load_yaml
+    from raspectloc_common.errors import ConfigError
+
+    params = (from_mapping(ml.LearnParams, load_yaml(args.params), args.params) if args.params
+              else ml.LearnParams())  # fmt: skip
+    changes = {"function": args.function, "max_range": args.max_range,
+               "probe_mount": None if args.probe_mount is None else tuple(args.probe_mount)}  # fmt: skip
+    try:
+        params = replace(params, **{k: v for k, v in changes.items() if v is not None})
+    except ValueError as err:
+        raise ConfigError(f"raspectloc map learn: {err}") from err
+    recording = Path(args.recording)
+    if not recording.is_file():
+        raise ConfigError(f"{recording}: no such recording")
+    grid = MaterialMap.load(args.mapdir)
+    library = ml.library_from(args.library) if args.library else ml.library_of(grid)
+    poses, source = _learn_poses(recording, args.poses, keys)
+    counts: Counter = Counter()
+    scans = ml.recording_scans(recording, counts)
+    evidence = ml.WallEvidence(grid, library, params)
+    for batch in ml.batched(ml.place_readings(scans, poses, params, counts)):
+        evidence.add(batch)
+    if not counts["scans"]:
+        raise ConfigError(f"{recording}: no {keys.PROBE_SCAN} messages: nothing to learn from")
+    if counts["readings"] and counts["outside_poses"] == counts["readings"]:
+        raise ConfigError(
+            f"{source}: the poses span {poses.stamps[0]:.3f}..{poses.stamps[-1]:.3f} s, but no "
+            f"reading of {recording} lies within it: the poses do not cover the recording"
+        )
+    result = evidence.result()
+    about = {"recording": str(recording), "map": str(args.mapdir), "poses": source,
+             "library": library.source, "params": _plain(params)}  # fmt: skip
+    ml.write_learned(result, args.out, about)
+    _print_learned(args.out, result, counts, source)
+    return 0
+
+
+def _learn_poses(recording, choice: str, keys):
+    """(Trajectory, where it came from) for --poses."""
+    from raspectloc_common.errors import ConfigError
+    from raspectloc_common.map_learn import recording_poses
+    from raspectloc_common.recording import read_info
+    from raspectloc_common.trajectory import read_tum
+
+    if choice not in ("auto", keys.LOC_POSE, keys.SIM_TRUTH):
+        if not Path(choice).is_file():
+            raise ConfigError(f"--poses: {choice}: neither loc/pose, sim/truth nor a TUM file")
+        return read_tum(choice), choice
+    if choice == "auto":
+        topics = {t.topic for t in read_info(recording).topics}
+        found = [k for k in (keys.LOC_POSE, keys.SIM_TRUTH) if k in topics]
+        if not found:
+            raise ConfigError(f"--poses: {recording} has neither {keys.LOC_POSE} nor "
+                              f"{keys.SIM_TRUTH} messages: give the trajectory as a TUM file "
+                              "(--poses FILE.tum, e.g. from the SLAM run)")  # fmt: skip
+        choice = found[0]
+    return recording_poses(recording, choice), f"{recording}:{choice}"
+
+
+def _plain(params) -> dict:
+    from raspectloc_common.config import to_mapping
+
+    return to_mapping(params)
+
+
+def _print_learned(out, result, counts, source: str) -> None:
+    m = result.map
+    hit = int(np.count_nonzero(result.hits))
+    labelled = int(np.count_nonzero(result.labelled()))
+    print(f"wrote {out}: {labelled} of {int(m.occupied.sum())} obstacle cells labelled "
+          f"({hit} hit by a reading, the rest within the footprint); poses from {source}")  # fmt: skip
+    print(f"  readings: {counts['readings']} recorded, {result.counts.get('used', 0)} used; "
+          + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in sorted({**counts, **result.counts}.items())
+                      if k not in ("readings", "used", "scans", "placed") and v))  # fmt: skip
+    cells = m.cell_counts()
+    for i, mat in enumerate(m.materials):
+        segs = [s for s in result.segments if s["material"] == mat.name]
+        reads = sum(s["readings"] for s in segs)
+        print(f"  {mat.name:<24} {int(cells[i]):>9} cells  {len(segs):>5} segments  "
+              f"{reads:>7} readings")  # fmt: skip
+    for new in result.new_materials:
+        print(f"  new material {new['name']!r}: mean of {new['readings']} readings unlike the "
+              "library, added to the library")  # fmt: skip
+    print(f"  confidence and readings per cell: {Path(out) / 'learned.npz'}")
 
 
 def _import(args: argparse.Namespace) -> int:
