@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common import keys
+from raspectloc_common.errors import TrajectoryError
 from raspectloc_common.metrics import ate, rpe
 from raspectloc_common.recording import iter_messages
 from raspectloc_common.trajectory import Trajectory
@@ -47,12 +48,15 @@ def summarise(path: str | Path) -> RunSummary:
     """Summarise the recording at ``path`` (ValueError if it holds no estimate or no truth)."""
     wanted = (keys.LOC_POSE, keys.SIM_TRUTH, keys.PROBE_SCAN, keys.LOC_DIAGNOSTICS)
     poses, truth, scan_arrival, diagnostics = [], [], {}, {}
+    update_arrival: dict[int, int] = {}
     for item in iter_messages(path, keys=wanted):
         msg = item.message
         if item.topic == keys.LOC_POSE:
             poses.append(
                 (msg.header.stamp_ns, msg.pose.x, msg.pose.y, msg.pose.yaw, item.log_time_ns)
             )
+            if msg.from_update:
+                update_arrival.setdefault(msg.header.stamp_ns, item.log_time_ns)
         elif item.topic == keys.SIM_TRUTH:
             truth.append((msg.header.stamp_ns, msg.pose.x, msg.pose.y, msg.pose.yaw))
         elif item.topic == keys.PROBE_SCAN:
@@ -83,13 +87,19 @@ def summarise(path: str | Path) -> RunSummary:
         converged_at = float(estimate.stamps[first_good] - estimate.stamps[0])
         travelled = truth_traj.between(truth_traj.stamps[0], estimate.stamps[first_good])
         distance = travelled.path_length() if len(travelled) > 1 else 0.0
+    # Latency of the filter's updates only: a pose between updates (the odometry rate) may
+    # carry the same stamp as a scan and go out before the scan is even received.
     latency = np.array(
-        [(p[4] - scan_arrival[int(p[0])]) * 1e-9 for p in est if int(p[0]) in scan_arrival]
+        [
+            (t - scan_arrival[s]) * 1e-9
+            for s, t in sorted(update_arrival.items())
+            if s in scan_arrival
+        ]
     )
     metrics: dict[str, Any] = {"ate": ate(truth_at, estimate).to_dict()}
     try:
         metrics["rpe"] = rpe(truth_at, estimate, delta=1.0, unit="m").to_dict()
-    except ValueError:
+    except (ValueError, TrajectoryError):  # a run too short for the 1 m pairs
         metrics["rpe"] = None
     return RunSummary(
         estimate, truth_traj, errors, converged_at, distance, latency, diagnostics, metrics
