@@ -25,6 +25,9 @@ decodable one is processed or counted under exactly one rejection reason.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import gc
 import math
 import threading
 import time
@@ -393,9 +396,28 @@ class Outcome:
 
 
 def rss_mb() -> float:
-    """This process's resident set size [MiB] (Linux /proc)."""
+    """This process's resident set size [MiB] (Linux /proc), after handing freed heap pages
+    back to the system: the localiser runs in the test's own process, whose allocator otherwise
+    keeps the pages of every maximal (32 MiB) scan freed so far, and of earlier tests, so the
+    figure would measure fragmentation rather than what the localiser holds (a long pytest run
+    saw 122 MiB of such growth)."""
+    gc.collect()
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def _libc():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim  # glibc only  # noqa: B018
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+_LIBC = _libc()
 
 
 class HostileRun:
