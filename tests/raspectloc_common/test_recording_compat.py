@@ -211,3 +211,28 @@ def test_the_replay_selection_plays_every_message():
     clocked = ReplayParams(input=str(FIXTURE), clock=True)
     assert _expected(clocked, [FIXTURE])[0] == TOTAL - COUNTS[keys.SIM_CLOCK]
     assert sum(1 for _ in _selection(clocked, FIXTURE)) == TOTAL - COUNTS[keys.SIM_CLOCK]
+
+
+@pytest.mark.reliability
+def test_every_committed_fixture_reads_and_reencodes_byte_for_byte(reliability_figures):
+    """Every recording ever committed as a fixture (one per version) still reads with this
+    version: nothing skipped, every payload re-encoded as it was written."""
+    from raspectloc_common.recording import SkippedMessages
+
+    fixtures = sorted(FIXTURE.parent.glob("*.mcap"))
+    assert len(fixtures) >= 2  # 0.1.0's and 0.2's at least
+    for path in fixtures:
+        skipped = SkippedMessages()
+        decoded = sum(1 for _ in iter_messages(path, skipped=skipped))
+        raw = list(iter_raw(path))
+        same = sum(
+            codec.encode(codec.decode(r.data, codec.type_for_encoding(r.encoding))) == r.data
+            for r in raw
+        )
+        types = sorted({codec.type_for_encoding(r.encoding).TYPE_NAME for r in raw})
+        assert skipped.total == 0 and decoded == len(raw) == same, path.name
+        reliability_figures[path.name] = {
+            "messages": len(raw), "skipped": skipped.total, "reencoded_byte_for_byte": same,
+            "types": len(types),
+        }  # fmt: skip
+    reliability_figures["injected"] = "recordings made by earlier versions, read by this one"

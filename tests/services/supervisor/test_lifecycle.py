@@ -31,7 +31,8 @@ def up(tmp_path: Path):
         u.cleanup()
 
 
-def test_crashes_spread_over_time_are_restarted_beyond_the_burst(up) -> None:
+@pytest.mark.reliability
+def test_crashes_spread_over_time_are_restarted_beyond_the_burst(up, reliability_figures) -> None:
     # burst 1 per 0.3 s: each crash comes > 0.3 s after the previous restart (a start takes
     # longer than that), so all 3 are restarted; `limit: 1` would give up at the second.
     u = up(
@@ -47,6 +48,12 @@ def test_crashes_spread_over_time_are_restarted_beyond_the_burst(up) -> None:
     assert u.output().count("restart 1/1 within 0.3 s") == 3, u.output()
     assert "gave up" not in u.output()
     assert u.stop() == 0, u.output()
+    reliability_figures.update(
+        injected="a service crashing 0.3 s after each of its first 3 starts",
+        restart_policy="burst 1 within 0.3 s (restart: {burst: 1, interval_s: 0.3})",
+        crashes=3, restarts=u.output().count("restart 1/1 within 0.3 s"), gave_up=False,
+        note="with `limit: 1` (a burst over the whole run) the supervisor gives up at the second",
+    )  # fmt: skip
     u.assert_nothing_left()
 
 
