@@ -322,7 +322,7 @@ class _Converter:
 
     def add(self, raw: RecordedMessage) -> None:
         topic, log_time_ns, result = raw.topic, raw.log_time_ns, self.bag.result
-        if not self.map_written:  # publish time = the payload's header stamp (recording.py)
+        if not self.map_written:  # publish time = the payload's header stamp (recording.writer)
             self._write_map(raw.publish_time_ns, log_time_ns)
         if topic not in EXPORT_TOPICS:
             result.not_exported[topic] += 1

@@ -87,8 +87,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _where(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p = sub.add_parser(
-        "check", help="can the filter tell the entries apart at the instrument's noise?"
-    )
+        "check", help="can the filter tell the entries apart at the instrument's noise?",
+        description="Simulate --draws readings of each entry at the instrument's noise (the "
+        "--preset's shot, dark and read noise, fluorescence and cosmic rays at --range; or "
+        "Gaussian --noise), pass them through the filter's preprocessing, similarity and "
+        "material beam model, and print per function the matrix of mean likelihoods L(reading "
+        "of row | column). A pair is flagged when a reading favours its own entry over the other "
+        "by less than --factor: the filter could not tell those materials apart. "
+        "docs/library.md explains the figures.",
+    )  # fmt: skip
     _where(p)
     p.add_argument(
         "--function",
