@@ -16,7 +16,7 @@ from PIL import Image
 
 from raspectloc_common.config import load_yaml
 from raspectloc_common.errors import ConfigError, MapError
-from raspectloc_common.library import LIBRARY_DIR, write_library
+from raspectloc_common.library import LIBRARY_DIR, read_csv_table, write_library
 from raspectloc_common.spectra import SpectralAxis
 
 log = logging.getLogger(__name__)
@@ -112,14 +112,7 @@ def read_folder_library(folder: Path, meta: dict | None = None):
 
 def read_spectra(path: Path) -> tuple[SpectralAxis, np.ndarray, list[str]]:
     """spectra.csv -> (axis, spectra (M, n), names)."""
-    try:
-        with path.open(encoding="utf-8") as fh:
-            header = [h.strip() for h in fh.readline().strip().split(",")]
-            data = np.loadtxt(fh, delimiter=",", ndmin=2)
-    except OSError as err:
-        raise MapError(f"{path}: cannot read: {err.strerror or err}") from err
-    except ValueError as err:
-        raise MapError(f"{path}: cannot parse the numbers after the header: {err}") from err
+    header, data = read_csv_table(path)
     names = header[1:]  # none: an empty library (a map not labelled with spectra yet)
     if not header[0] or any(not n for n in names):
         raise MapError(

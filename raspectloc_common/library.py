@@ -189,7 +189,10 @@ def library_of_map(mapdir: str | Path, name: str = LIBRARY_DIR) -> Path:
     return Path(mapdir) / name
 
 
-def _read_column_file(path: Path, columns: int) -> tuple[list[str], np.ndarray]:
+def read_csv_table(path: Path) -> tuple[list[str], np.ndarray]:
+    """A comma-separated file of one header line and rows of numbers -> (header, (rows, k));
+    unreadable or non-numeric contents are a ``MapError`` naming the file (library CSVs and
+    the older single spectra.csv alike)."""
     try:
         with path.open(encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().strip().split(",")]
@@ -198,6 +201,11 @@ def _read_column_file(path: Path, columns: int) -> tuple[list[str], np.ndarray]:
         raise MapError(f"{path}: cannot read: {err.strerror or err}") from err
     except ValueError as err:
         raise MapError(f"{path}: cannot parse the numbers after the header: {err}") from err
+    return header, data
+
+
+def _read_column_file(path: Path, columns: int) -> tuple[list[str], np.ndarray]:
+    header, data = read_csv_table(path)
     if len(header) != columns or data.shape[1] != columns:
         raise MapError(
             f"{path}: expected {columns} columns, got header {header} and rows of {data.shape[1]}"
