@@ -10,25 +10,10 @@ from __future__ import annotations
 import os
 import re
 import signal
-from pathlib import Path
 
 import pytest
 
 from services.supervisor.runner import DRAIN_GRACE_S
-from tests.services.supervisor.test_runner import Up
-
-
-@pytest.fixture
-def up(tmp_path: Path):
-    made: list[Up] = []
-
-    def make(services: dict, **kwargs) -> Up:
-        made.append(Up(tmp_path, services, **kwargs))
-        return made[-1]
-
-    yield make
-    for u in made:
-        u.cleanup()
 
 
 @pytest.mark.reliability

@@ -18,7 +18,6 @@ import time
 import uuid
 from pathlib import Path
 
-import pytest
 import yaml
 
 from services.supervisor.runner import CHILD_LEASE_MS
@@ -143,19 +142,6 @@ class Up:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-
-
-@pytest.fixture
-def up(tmp_path: Path):
-    made: list[Up] = []
-
-    def make(services: dict, **kwargs) -> Up:
-        made.append(Up(tmp_path, services, **kwargs))
-        return made[-1]
-
-    yield make
-    for u in made:
-        u.cleanup()
 
 
 def test_dependency_order_health_gating_and_exit_with(up) -> None:
