@@ -42,6 +42,7 @@ import numpy as np
 from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
+    RunFiles,
     command_from_args,
     default_report_path,
     markdown_table,
@@ -345,10 +346,8 @@ def run(args: argparse.Namespace) -> int:
     args.report = report_path
     command = command_from_args(["bench", "mapping"], args, OPTIONS)
     start = time.perf_counter()
-    raw = report_path.with_suffix(".jsonl")
-    partial = raw.with_name(raw.name + ".partial")
-    raw.parent.mkdir(parents=True, exist_ok=True)
-    partial.unlink(missing_ok=True)
+    files = RunFiles.start(report_path)
+    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-mapping-") as tmp:
         folders, imported = prepare_folders(Path(args.dataset), Path(tmp),
                                             "Gazebo world" in args.worlds)  # fmt: skip
@@ -357,7 +356,7 @@ def run(args: argparse.Namespace) -> int:
                   args.duration_s)  # fmt: skip
         mjobs = [MappingJob(w, args.seeds[0], *common, tmp) for w in args.worlds]
         print(f"bench mapping: {len(mjobs)} mapping runs", file=sys.stderr, flush=True)
-        mapping = _execute(mjobs, run_mapping, args.workers, partial)
+        mapping = _execute(mjobs, run_mapping, args.workers, files.partial)
         ljobs = []
         for row in sorted(mapping, key=lambda r: list(WORLDS).index(r["world"])):
             maps = {
@@ -371,10 +370,9 @@ def run(args: argparse.Namespace) -> int:
                                                  *common))  # fmt: skip
         print(f"bench mapping: {len(ljobs)} localisation scenarios, {len(ljobs) * len(CONFIGS)} "
               "filter runs", file=sys.stderr, flush=True)  # fmt: skip
-        loc = _execute(ljobs, run_localise, args.workers, partial)
+        loc = _execute(ljobs, run_localise, args.workers, files.partial)
     rows = [{"kind": "mapping", **r} for r in mapping] + [{"kind": "localise", **r} for r in loc]
-    raw.write_text("".join(json.dumps(r, default=float) + "\n" for r in rows), encoding="utf-8")
-    partial.unlink(missing_ok=True)
+    files.finish(rows, default=float)
     elapsed = time.perf_counter() - start
     report = Report("Your own building: a learned material map (raspectloc bench mapping)", command)
     for heading, lines in sections(mapping, loc, args, imported, elapsed, raw):

@@ -47,6 +47,7 @@ from raspectloc_common.errors import ConfigError
 from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
+    RunFiles,
     command_from_args,
     default_report_path,
     markdown_table,
@@ -263,7 +264,9 @@ def parse_overrides(items: list[str]) -> tuple[tuple[str, Any], ...]:
     return tuple(out)
 
 
-def prepare_folders(dataset: Path, work: Path, settings: list[str]) -> tuple[dict[str, str], list[str]]:
+def prepare_folders(
+    dataset: Path, work: Path, settings: list[str]
+) -> tuple[dict[str, str], list[str]]:
     """The map, the Gazebo world and the perturbed worlds the settings need, in ``work``;
     returns the folders by key and one summary line per world."""
     from raspectloc_common.cvssp import import_cvssp
@@ -283,11 +286,15 @@ def prepare_folders(dataset: Path, work: Path, settings: list[str]) -> tuple[dic
         folders["gazebo"] = str(gazebo_dir)
         lines.append("Gazebo world: " + "; ".join(imported.lines()[:12]))
     grid = MaterialMap.load(map_dir)
-    tours = np.concatenate([read_tum(dataset / "groundtruth" / f"tour{t}.tum").poses for t in TOURS])
+    tours = np.concatenate(
+        [read_tum(dataset / "groundtruth" / f"tour{t}.tum").poses for t in TOURS]
+    )
     for key, values in PERTURBATIONS.items():
         if key not in keys:
             continue
-        world, summary = perturb_world(grid, PerturbParams(**values), np.random.default_rng(0), tours)
+        world, summary = perturb_world(
+            grid, PerturbParams(**values), np.random.default_rng(0), tours
+        )
         out = work / f"cvssp-{key.replace(' ', '-')}"
         doc = summary.as_dict()
         meta = {"kind": "perturbed", "map": str(map_dir), "seed": 0, "params": values,
@@ -295,7 +302,9 @@ def prepare_folders(dataset: Path, work: Path, settings: list[str]) -> tuple[dic
         write_world(out, world, meta, map_folder=map_dir)
         folders[key] = str(out)
         changed = {k: v for k, v in doc.items() if isinstance(v, int) and v}
-        lines.append(f"{key} (`world perturb --seed 0`, {values}, keep-clear: tours 0-2): {changed}")
+        lines.append(
+            f"{key} (`world perturb --seed 0`, {values}, keep-clear: tours 0-2): {changed}"
+        )
     return folders, lines
 
 
@@ -344,8 +353,10 @@ def execute(jobs: list[Any], workers: int, partial: Path) -> list[dict[str, Any]
         elapsed = time.perf_counter() - start
         eta = elapsed / k * (len(jobs) - k)
         if isinstance(job, Job):
-            what = job.label() + ": ATE " + ", ".join(
-                f"{n} {v['ate_rmse']:.3f}" for n, v in row["runs"].items()
+            what = (
+                job.label()
+                + ": ATE "
+                + ", ".join(f"{n} {v['ate_rmse']:.3f}" for n, v in row["runs"].items())
             )
         else:
             from services.bench.global_loc import progress_line
@@ -365,10 +376,8 @@ def run(args: argparse.Namespace) -> int:
     args.report = report_path
     command = command_from_args(["bench", "realism"], args, OPTIONS)
     start = time.perf_counter()
-    raw = report_path.with_suffix(".jsonl")
-    partial = raw.with_name(raw.name + ".partial")
-    raw.parent.mkdir(parents=True, exist_ok=True)
-    partial.unlink(missing_ok=True)
+    files = RunFiles.start(report_path)
+    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-realism-") as tmp:
         folders, world_lines = prepare_folders(Path(args.dataset), Path(tmp), list(args.settings))
         if args.global_seeds and "gazebo" not in folders:
@@ -380,10 +389,12 @@ def run(args: argparse.Namespace) -> int:
             jobs += global_jobs(args, folders)
         print(f"bench realism: {len(jobs)} jobs ({len(args.configs)} configurations per "
               f"tracking scenario), {args.workers} workers", file=sys.stderr, flush=True)  # fmt: skip
-        rows = execute(jobs, args.workers, partial)
-    raw.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
-    partial.unlink(missing_ok=True)
-    report = Report("A localiser that holds up when the world is not the map (raspectloc bench realism)", command)
+        rows = execute(jobs, args.workers, files.partial)
+    files.finish(rows)
+    report = Report(
+        "A localiser that holds up when the world is not the map (raspectloc bench realism)",
+        command,
+    )
     for heading, lines in sections(rows, args, world_lines, time.perf_counter() - start, raw):
         report.add(heading, lines)
     report.write(report_path)
@@ -418,7 +429,9 @@ def accuracy_table(rows, settings: list[str], configs: list[str], tours: list[in
             for tour in tours:
                 runs = _runs(rows, setting, config, tour)
                 lost = sum(1 for v in runs if not v["final_error_m"] <= LOST_M)
-                cells.append(f"{median_spread([v['ate_rmse'] for v in runs], 3)} ({lost}/{len(runs)})")
+                cells.append(
+                    f"{median_spread([v['ate_rmse'] for v in runs], 3)} ({lost}/{len(runs)})"
+                )
             runs = _runs(rows, setting, config)
             paper = (f"{PAPER_LF_ATE_M:g}" if setting == "paper / Gazebo world"
                      and config == "materials, LF + ranges" else "-")  # fmt: skip
@@ -431,7 +444,9 @@ def _tour_medians(rows, setting: str, config: str, tours: list[int]) -> list[flo
     return [_median([v["ate_rmse"] for v in _runs(rows, setting, config, t)]) for t in tours]
 
 
-def targets(rows, settings: list[str], configs: list[str], tours: list[int], global_rows) -> list[str]:
+def targets(
+    rows, settings: list[str], configs: list[str], tours: list[int], global_rows
+) -> list[str]:
     lines = []
 
     def check(name: str, values: list[float], limit: float) -> None:
@@ -476,7 +491,9 @@ def targets(rows, settings: list[str], configs: list[str], tours: list[int], glo
                          f"{wrong} ended in the wrong room")  # fmt: skip
     bad = [(r["setting"], r["tour"], r["seed"], c) for r in _tracking(rows)
            for c, v in r["runs"].items() if not v["finite"]]  # fmt: skip
-    lines.append(f"- runs ending with a non-finite pose: {len(bad)}" + (f" {bad[:5]}" if bad else ""))
+    lines.append(
+        f"- runs ending with a non-finite pose: {len(bad)}" + (f" {bad[:5]}" if bad else "")
+    )
     return lines
 
 
@@ -514,7 +531,9 @@ def confusion_lines(rows: list[dict[str, Any]], settings: list[str], names: list
     return out
 
 
-def sections(rows, args, world_lines: list[str], elapsed: float, raw: Path) -> list[tuple[str, list[str]]]:
+def sections(
+    rows, args, world_lines: list[str], elapsed: float, raw: Path
+) -> list[tuple[str, list[str]]]:
     from raspectloc_common.sim.presets import load_preset
 
     settings, configs, tours = list(args.settings), list(args.configs), list(args.tours)
@@ -556,4 +575,3 @@ def sections(rows, args, world_lines: list[str], elapsed: float, raw: Path) -> l
             "demo route, world = map (the hotel has no independent world); CVSSP: the first "
             "100 s of tour 0 in the Gazebo world.", "", *global_table(global_rows)]))  # fmt: skip
     return out
-

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
+import json
 import os
 import platform
 import shlex
@@ -17,6 +18,7 @@ import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 # Distributions whose versions every report lists.
 REPORTED_DISTRIBUTIONS = (
@@ -137,6 +139,31 @@ class Report:
         tmp.write_text(self.render(), encoding="utf-8")
         os.replace(tmp, path)
         return path
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """A long benchmark's outputs: the report, its raw results (JSON lines, written at the end)
+    and ``partial``, where rows are appended as jobs finish so a run that dies keeps them."""
+
+    report: Path
+    raw: Path
+    partial: Path
+
+    @classmethod
+    def start(cls, report: Path) -> RunFiles:
+        """Outputs next to ``report`` (its folder made, a stale partial file removed)."""
+        raw = report.with_suffix(".jsonl")
+        files = cls(report, raw, raw.with_name(raw.name + ".partial"))
+        raw.parent.mkdir(parents=True, exist_ok=True)
+        files.partial.unlink(missing_ok=True)
+        return files
+
+    def finish(self, rows: Iterable[object], default: Any = None) -> None:
+        """Write every row to ``raw`` (``default`` as for json.dumps) and drop ``partial``."""
+        self.raw.write_text("".join(json.dumps(r, default=default) + "\n" for r in rows),
+                            encoding="utf-8")  # fmt: skip
+        self.partial.unlink(missing_ok=True)
 
 
 def default_report_path(topic: str, folder: Path = Path("benchmarks/reports")) -> Path:

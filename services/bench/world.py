@@ -40,6 +40,7 @@ from raspectloc_common.errors import ConfigError
 from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
+    RunFiles,
     command_from_args,
     default_report_path,
     markdown_table,
@@ -325,19 +326,16 @@ def run(args: argparse.Namespace) -> int:
     args.report = report_path
     command = command_from_args(["bench", "world"], args, OPTIONS)
     start = time.perf_counter()
-    raw = report_path.with_suffix(".jsonl")
-    partial = raw.with_name(raw.name + ".partial")
-    raw.parent.mkdir(parents=True, exist_ok=True)
-    partial.unlink(missing_ok=True)
+    files = RunFiles.start(report_path)
+    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-world-") as tmp:
         folders, imported = prepare_folders(Path(args.dataset), Path(tmp))
         jobs = plan_jobs(args, folders)
         print(f"bench world: {len(jobs)} jobs, {len(jobs) * len(CONFIGS)} filter runs, "
               f"{args.workers} workers", file=sys.stderr, flush=True)  # fmt: skip
-        rows = execute(jobs, args.workers, partial=partial)
+        rows = execute(jobs, args.workers, partial=files.partial)
     rows.sort(key=lambda r: (list(SETTINGS).index(r["setting"]), r["tour"], r["seed"]))
-    raw.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
-    partial.unlink(missing_ok=True)
+    files.finish(rows)
     elapsed = time.perf_counter() - start
     report = Report("The world is not the map (raspectloc bench world)", command)
     for heading, lines in sections(rows, args, imported, elapsed, raw):

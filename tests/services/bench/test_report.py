@@ -47,3 +47,16 @@ def test_default_report_path_is_dated():
     path = default_report_path("bench-x")
     assert path.parent.as_posix() == "benchmarks/reports"
     assert path.name == f"{dt.date.today().isoformat()}-bench-x.md"
+
+
+def test_run_files_keep_partial_rows_until_finished(tmp_path):
+    from services.bench.report import RunFiles
+
+    report = tmp_path / "reports" / "2026-12-17-x.md"
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports" / "2026-12-17-x.jsonl.partial").write_text("stale\n")
+    files = RunFiles.start(report)
+    assert files.raw == report.with_suffix(".jsonl") and not files.partial.exists()
+    files.partial.write_text('{"a": 1}\n')  # a job's row, as the runs append them
+    files.finish([{"a": 1}, {"b": 2.5}], default=float)
+    assert files.raw.read_text() == '{"a": 1}\n{"b": 2.5}\n' and not files.partial.exists()
