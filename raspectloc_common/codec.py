@@ -112,6 +112,7 @@ INT = _scalar(_is_int, "an integer", int)
 FLOAT = _scalar(_is_num, "a number", float)
 BOOL = _scalar(lambda v: isinstance(v, bool), "true or false", bool)
 STR = _scalar(lambda v: isinstance(v, str), "a string", str)
+BYTES = _scalar(lambda v: isinstance(v, bytes), "bytes", bytes)
 
 
 def _triple(cls: type, names: tuple[str, str, str]) -> Kind:
@@ -258,6 +259,8 @@ _BODIES: dict[type, dict[str, Kind]] = {
     m.ReplayControlRequest: {"command": STR, "count": INT},
     m.ReplayControlReply: {"state": STR, "published": INT, "total": INT, "position_ns": INT},
     m.ErrorReply: {"code": STR, "message": STR},
+    m.MapRequest: {},
+    m.MapReply: {"source": STR, "media_type": STR, "archive": BYTES, "sha256": STR},
 }
 _HEADER_KEYS = {"v", "seq", "stamp_ns", "frame"}
 # Body fields added after a type's first release, with the value a payload written before them
@@ -288,6 +291,7 @@ MUST_UNDERSTAND: frozenset[type[m.Message]] = frozenset(
         m.StatusRequest,
         m.ProbeConfigRequest,
         m.ReplayControlRequest,
+        m.MapRequest,
     }
 )
 UNKNOWN_POLICIES = ("ignore", "reject")

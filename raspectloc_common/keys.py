@@ -22,7 +22,7 @@ Services (queryables), with their request and reply types (see ``SERVICE_TYPES``
     srv/loc/global        GlobalLocaliseRequest -> Ack
     srv/loc/status        StatusRequest -> StatusReply
     srv/probe/config      ProbeConfigRequest -> ProbeConfigReply
-    srv/map/get           (types come with the map service)
+    srv/map/get           MapRequest -> MapReply (replay --serve-map)
     srv/replay/control    ReplayControlRequest -> ReplayControlReply
 
 Health: one liveliness token per service at ``<root>/@health/<service>``. A chunk starting with
@@ -85,6 +85,7 @@ SERVICE_TYPES: Mapping[str, tuple[type, type]] = MappingProxyType(
         SRV_LOC_STATUS: (m.StatusRequest, m.StatusReply),
         SRV_PROBE_CONFIG: (m.ProbeConfigRequest, m.ProbeConfigReply),
         SRV_REPLAY_CONTROL: (m.ReplayControlRequest, m.ReplayControlReply),
+        SRV_MAP_GET: (m.MapRequest, m.MapReply),
     }
 )
 """Service key suffix -> (request type, reply type). A failed call replies ``ErrorReply``."""

@@ -24,6 +24,7 @@ sensor's own frame such as ``"lidar"`` (LidarScan angles; its mount places it on
 
 from __future__ import annotations
 
+import hashlib
 import math
 import numbers
 from collections.abc import Mapping
@@ -691,3 +692,48 @@ class ReplayControlReply(Message):
         _set(self, "published", _int("published", self.published))
         _set(self, "total", _int("total", self.total))
         _set(self, "position_ns", _int("position_ns", self.position_ns))
+
+
+MAP_MAX_ARCHIVE_BYTES = 48 * MiB
+"""Largest map archive a MapReply carries (the CVSSP floor's is about 2 MB)."""
+
+
+@_message(version=1, max_bytes=64 * KiB)
+class MapRequest(Message):
+    """Ask for the material map (``srv/map/get``)."""
+
+    header: Header = field(default_factory=Header)
+
+    def __post_init__(self) -> None:
+        self._check_header()
+
+
+@_message(version=1, max_bytes=MAP_MAX_ARCHIVE_BYTES + 64 * KiB)
+class MapReply(Message):
+    """The material map as an archive (``raspectloc_common.map_archive``: a tar of the map
+    folder); ``source`` says where the server got it (e.g. "run.mcap:map.tar"); ``sha256`` is
+    the archive's digest (hex), checked here, so a damaged archive does not decode."""
+
+    header: Header = field(default_factory=Header)
+    source: str
+    media_type: str
+    archive: bytes
+    sha256: str
+
+    def __post_init__(self) -> None:
+        self._check_header()
+        _set(self, "source", _str("source", self.source, MAX_TEXT_LEN, empty=False))
+        _set(self, "media_type", _str("media_type", self.media_type, empty=False))
+        if not isinstance(self.archive, bytes | bytearray | memoryview):
+            raise TypeError(f"archive: expected bytes, got {type(self.archive).__name__}")
+        _set(self, "archive", bytes(self.archive))
+        if not 0 < len(self.archive) <= MAP_MAX_ARCHIVE_BYTES:
+            raise ValueError(
+                f"archive: expected 1 to {MAP_MAX_ARCHIVE_BYTES} bytes, got {len(self.archive)}"
+            )
+        _set(self, "sha256", _str("sha256", self.sha256, empty=False))
+        if len(self.sha256) != 64 or any(c not in "0123456789abcdef" for c in self.sha256):
+            raise ValueError(f"sha256: expected 64 lowercase hex digits, got {self.sha256!r}")
+        digest = hashlib.sha256(self.archive).hexdigest()
+        if digest != self.sha256:  # a damaged archive cannot pass for the map
+            raise ValueError(f"sha256: {self.sha256} is not the archive's digest {digest}")

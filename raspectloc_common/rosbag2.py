@@ -16,11 +16,9 @@ frames are taken from the messages, not checked against ours.
 from __future__ import annotations
 
 import bisect
-import io
 import logging
 import os
 import shutil
-import tarfile
 import tempfile
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -33,15 +31,15 @@ import numpy as np
 
 from raspectloc_common import __version__, codec, keys, rosmsgs
 from raspectloc_common import messages as m
-from raspectloc_common.errors import CodecError, MapError, RaSpectLocError
+from raspectloc_common.errors import CodecError, RaSpectLocError
 from raspectloc_common.geometry import compose, inverse
+from raspectloc_common.map_archive import MAP_ATTACHMENT, attached_map_archive, load_map_archive
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.recording import (
     DecodedMessage,
     RecordedMessage,
     ScanState,
     iter_raw,
-    iter_records,
     key_matches,
     split_paths,
 )
@@ -64,7 +62,6 @@ __all__ = [
 BAG_VERSION = 9
 """rosbag2 metadata version written (QoS profiles as lists: what Jazzy and Kilted write)."""
 METADATA = "metadata.yaml"
-MAP_ATTACHMENT = "map.tar"
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
@@ -431,29 +428,11 @@ def occupancy_grid(store: Any, grid_map: MaterialMap, stamp_ns: int, frame: str 
 
 def attached_map(path: str | Path) -> MaterialMap | None:
     """The material map a recording carries as ``map.tar`` (``raspectloc record --map``), or
-    None. Unpacked with tarfile's 'data' filter (no absolute paths, links out or devices)."""
-    path = Path(path)
-    data = None
-    for record in iter_records(path, chunks=False):
-        if getattr(record, "name", None) == MAP_ATTACHMENT and hasattr(record, "media_type"):
-            data = record.data
-            break
+    None (``map_archive``: unpacked with tarfile's 'data' filter)."""
+    data = attached_map_archive(path)
     if data is None:
         return None
-    where = f"{path}: attachment {MAP_ATTACHMENT}"
-    with tempfile.TemporaryDirectory(prefix="rsl-map-") as tmp:
-        try:
-            with tarfile.open(fileobj=io.BytesIO(data)) as tar:
-                tar.extractall(tmp, filter="data")
-        except (tarfile.TarError, OSError) as err:
-            raise MapError(f"{where}: cannot unpack: {err}") from err
-        found = sorted(Path(tmp).rglob("map.yaml"), key=lambda p: len(p.parts))
-        if not found:
-            raise MapError(f"{where}: holds no map.yaml")
-        try:
-            return MaterialMap.load(found[0].parent)
-        except MapError as err:
-            raise MapError(f"{where}: {err}") from err
+    return load_map_archive(data, f"{path}: attachment {MAP_ATTACHMENT}")
 
 
 # ---------------------------------------------------------------- import

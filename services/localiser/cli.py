@@ -14,7 +14,9 @@ Config file (YAML; unknown keys are errors; relative paths are from the working 
     connect: [tcp/127.0.0.1:7447]
     root: rsl/robot
   localiser:
-    map: maps/hotel             # material map folder (required)
+    map: maps/hotel             # material map folder (required unless map_source: service)
+    # map_source: service       # instead: ask srv/map/get at start (replay --serve-map), for
+    # map_timeout_s: 30         # up to this long
     preset: paper               # its `filter` section gives the filter defaults
     filter:                     # FilterParams overrides (any field)
       particles: 1000

@@ -59,7 +59,13 @@ class LocaliserParams:
     """The localiser service's settings (``filter`` overrides are kept apart, see load)."""
 
     map: str = ""
-    """Material map folder (a relative path is taken from the working directory)."""
+    """Material map folder (a relative path is taken from the working directory); not read
+    with ``map_source: service``."""
+    map_source: Literal["folder", "service"] = "folder"
+    """Where the map comes from: ``folder`` (``map``) or ``service``: asked on srv/map/get at
+    start (e.g. of ``raspectloc replay --serve-map``, which serves a recording's own map)."""
+    map_timeout_s: float = 30.0
+    """With ``map_source: service``: how long to keep asking srv/map/get before giving up [s]."""
     preset: str = "paper"
     """Simulation preset (name or file) whose ``filter`` section gives the filter defaults."""
     preprocessing: PreprocessingParams = field(default_factory=PreprocessingParams)
@@ -132,14 +138,14 @@ class LocaliserParams:
     rmw_zenoh beside our own keys (services/localiser/ros2_io.py); off by default."""
 
     def __post_init__(self) -> None:
-        if not self.map:
-            raise ValueError("map: the material map folder is required")
+        if not self.map and self.map_source == "folder":
+            raise ValueError("map: the material map folder is required (or map_source: service)")
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
         positive = ("state_period_s", "diagnostics_period_s", "odometry_timeout_s",
                     "converged_std_m", "converged_yaw_std_rad", "max_future_s", "max_time_rate",
                     "max_odometry_speed_m_s", "max_odometry_yaw_rate_rad_s", "input_gap_s",
-                    "watchdog_stall_s", "no_spectra_warn_s")  # fmt: skip
+                    "watchdog_stall_s", "no_spectra_warn_s", "map_timeout_s")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -87,8 +87,10 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common import keys
-from raspectloc_common.bus import Bus, LoopWatchdog, open_session
+from raspectloc_common.bus import Bus, LoopWatchdog, QueryError, open_session
+from raspectloc_common.errors import ConfigError
 from raspectloc_common.geometry import compose, inverse, relative
+from raspectloc_common.map_archive import load_map_archive
 from raspectloc_common.material_map import MaterialMap
 from raspectloc_common.mcl.estimate import carry_estimate
 from raspectloc_common.mcl.filter import MaterialMcl, Scan, UpdateResult
@@ -101,6 +103,8 @@ from raspectloc_common.messages import (
     GlobalLocaliseRequest,
     Header,
     LidarScan,
+    MapReply,
+    MapRequest,
     Message,
     Odometry,
     ParticleCloud,
@@ -162,6 +166,40 @@ class _Command:
         self.reply: Message = ErrorReply(code=ERR_UNAVAILABLE, message="not applied")
 
 
+_MAP_QUERY_TIMEOUT_S = 5.0  # per srv/map/get attempt: a reply of tens of MB over a link
+_MAP_RETRY_S = 0.5
+
+
+def load_map(config: LocaliserConfig) -> tuple[MaterialMap, str]:
+    """The map the filter believes and where it came from: the ``map`` folder, or with
+    ``map_source: service`` whatever answers srv/map/get first (asked until ``map_timeout_s``;
+    the reply's digest is checked as it decodes). ``ConfigError`` when none comes."""
+    p = config.params
+    if p.map_source == "folder":
+        return MaterialMap.load(p.map), p.map
+    deadline = time.monotonic() + p.map_timeout_s
+    last = "nothing answered"
+    with open_session(config.bus) as bus:
+        while True:
+            remaining = deadline - time.monotonic()
+            try:
+                reply = bus.query(keys.SRV_MAP_GET, MapRequest(), MapReply,
+                                  timeout=max(0.1, min(_MAP_QUERY_TIMEOUT_S, remaining)))  # fmt: skip
+                break
+            except QueryError as err:
+                last = str(err)
+            if time.monotonic() + _MAP_RETRY_S >= deadline:
+                raise ConfigError(
+                    f"map_source: service: no map on {bus.key(keys.SRV_MAP_GET)} within "
+                    f"map_timeout_s = {p.map_timeout_s:g} s ({last}); start the service that "
+                    "serves it (e.g. `raspectloc replay RUN.mcap --serve-map`) or give map_source: "
+                    "folder and map"
+                )
+            time.sleep(_MAP_RETRY_S)
+    where = f"{bus.key(keys.SRV_MAP_GET)} ({reply.source})"
+    return load_map_archive(reply.archive, where), f"{reply.source} via srv/map/get"
+
+
 class LocaliserService:
     """Build the engine from ``config``; ``run(stop)`` serves until ``stop`` is set."""
 
@@ -170,7 +208,8 @@ class LocaliserService:
         self.name = name
         p = config.params
         self.params = p
-        self.map = MaterialMap.load(p.map)
+        self.map, self.map_origin = load_map(config)
+        log.info("map: %s", self.map_origin)
         preprocessor = Preprocessor(p.preprocessing, self.map.axis)
         seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
         self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed, p.convergence())

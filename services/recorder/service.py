@@ -29,12 +29,10 @@ validates, writes and closes chunks on time. Decisions:
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import re
 import socket
-import tarfile
 import threading
 import time
 from collections import Counter, deque
@@ -45,6 +43,7 @@ from typing import Literal
 from raspectloc_common import codec, embedded, keys
 from raspectloc_common.bus import BusConfig, RawSample, open_session
 from raspectloc_common.errors import CodecError, ConfigError
+from raspectloc_common.map_archive import MAP_ATTACHMENT, MAP_MEDIA_TYPE, pack_map_folder
 from raspectloc_common.recording import (
     FileAttachment,
     RecordingError,
@@ -131,10 +130,7 @@ def attachments_for(params: RecorderParams) -> list[FileAttachment]:
         folder = embedded.locate(params.map)
         if not folder.is_dir():
             raise ConfigError(f"map: {folder} is not a folder")
-        buf = io.BytesIO()
-        with tarfile.open(fileobj=buf, mode="w") as tar:
-            tar.add(folder, arcname=folder.name)
-        out.append(FileAttachment("map.tar", "application/x-tar", buf.getvalue()))
+        out.append(FileAttachment(MAP_ATTACHMENT, MAP_MEDIA_TYPE, pack_map_folder(folder)))
     if params.deployment:
         try:
             data = Path(params.deployment).read_bytes()

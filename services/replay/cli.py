@@ -7,6 +7,8 @@ how many messages were recovered). Pause, resume and step through srv/replay/con
 Examples:
   raspectloc replay run.mcap --connect tcp/127.0.0.1:7447 --root rsl/turtle1 --rate 2
   raspectloc replay run.mcap --keys odom probe/scan --remap sim/truth=truth --clock --loop
+  raspectloc replay run.mcap --keys odom probe/scan --serve-map   (a localiser with
+        map_source: service gets the recording's own map from it)
   raspectloc replay --config replay.yaml --name replay      (as the supervisor runs it)
 """
 
@@ -31,6 +33,7 @@ _FLAGS = {
     "paused": "paused",
     "hold": "hold",
     "wait_subscribers": "wait_subscribers_s",
+    "serve_map": "serve_map",
 }
 
 
@@ -47,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hold", action="store_true", default=None, help="stay up at the end")
     parser.add_argument(
         "--wait-subscribers", type=float, metavar="S", help="wait for subscribers first (2 s)"
+    )
+    parser.add_argument(
+        "--serve-map",
+        action="store_true",
+        default=None,
+        help="answer srv/map/get with the recording's attached map.tar (for a localiser with "
+        "map_source: service)",
     )
 
 

@@ -10,6 +10,12 @@ recorded ``sim/clock``.
 
 Control (queryable ``srv/replay/control``, ReplayControlRequest -> ReplayControlReply):
 "status", "pause", "resume", "step" (publish ``count`` messages, stay paused).
+
+With ``serve_map: true`` the replayer also answers ``srv/map/get`` (MapRequest -> MapReply)
+with the map the recording carries (its ``map.tar`` attachment, read once at the start; a
+recording without one is refused then), so a localiser with ``map_source: service`` runs on a
+replay without a map folder of its own. It serves for as long as the replay runs (``hold``
+keeps it up after the end).
 """
 
 from __future__ import annotations
@@ -25,6 +31,13 @@ from typing import Any
 from raspectloc_common import keys
 from raspectloc_common import messages as m
 from raspectloc_common.bus import Bus, BusConfig, open_session
+from raspectloc_common.errors import ConfigError
+from raspectloc_common.map_archive import (
+    MAP_ATTACHMENT,
+    MAP_MEDIA_TYPE,
+    attached_map_archive,
+    sha256_hex,
+)
 from raspectloc_common.recording import (
     RecordedMessage,
     ScanState,
@@ -63,6 +76,8 @@ class ReplayParams:
     """At the end stay up (serving control) until stopped instead of exiting."""
     wait_subscribers_s: float = 2.0
     """Before the first message, wait up to this long for every key to have a subscriber [s]."""
+    serve_map: bool = False
+    """Answer srv/map/get with the map the recording carries (its map.tar attachment)."""
 
     def __post_init__(self) -> None:
         for name in ("rate", "start_offset_s", "wait_subscribers_s"):
@@ -264,6 +279,18 @@ def _expected(params: ReplayParams, paths: list[Any]) -> tuple[int, list[tuple[s
     return (0 if params.start_offset_s else total), channels
 
 
+def recorded_map_reply(path: Any) -> m.MapReply:
+    """The MapReply for the map recording ``path`` carries; ``ConfigError`` if it has none."""
+    data = attached_map_archive(path)
+    if data is None:
+        raise ConfigError(
+            f"serve_map: {path} carries no {MAP_ATTACHMENT} attachment (record with a map: "
+            "the recorder's 'map' setting, or `raspectloc record --map DIR`)"
+        )
+    return m.MapReply(source=f"{path}:{MAP_ATTACHMENT}", media_type=MAP_MEDIA_TYPE,
+                      archive=data, sha256=sha256_hex(data))  # fmt: skip
+
+
 def run_replay(
     params: ReplayParams, bus_config: BusConfig, name: str, stop: threading.Event
 ) -> int:
@@ -272,10 +299,15 @@ def run_replay(
     total, channels = _expected(params, paths)
     player = Player(params, total)
     table = params.remap_table()
+    map_reply = recorded_map_reply(paths[0]) if params.serve_map else None
     threading.Thread(target=lambda: (stop.wait(), player.stop()), daemon=True).start()
     with open_session(bus_config) as bus:
         pubs = _Publishers(bus)
         control = bus.queryable(keys.SRV_REPLAY_CONTROL, m.ReplayControlRequest, player.control)
+        if map_reply is not None:
+            served = bus.queryable(keys.SRV_MAP_GET, m.MapRequest, lambda _request: map_reply)
+            log.info("serving %s (%d bytes) on srv/map/get", map_reply.source,
+                     len(map_reply.archive))  # fmt: skip
         try:
             for topic, enc in channels:
                 pubs.get(remap_topic(topic, table), enc)
@@ -288,6 +320,8 @@ def run_replay(
             pubs.close()
             # Its only diagnostics: how many control requests were served / rejected.
             log.info("control counters %s", control.counters())
+            if map_reply is not None:
+                log.info("map requests %s", served.counters())
     log.info("replayed %d messages", player.published)
     return 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import msgpack
 import numpy as np
@@ -87,6 +88,14 @@ def lidar_scans(draw):
     )
 
 
+@st.composite
+def map_replies(draw):
+    archive = draw(st.binary(min_size=1, max_size=2000))
+    return m.MapReply(header=draw(headers), source=draw(st.text(min_size=1, max_size=100)),
+                      media_type="application/x-tar", archive=archive,
+                      sha256=hashlib.sha256(archive).hexdigest())  # fmt: skip
+
+
 opt_pos = st.one_of(st.none(), st.floats(1e-6, 10.0))
 STRATEGIES = {
     m.ProbeScan: scans(),
@@ -158,6 +167,8 @@ STRATEGIES = {
         code=st.sampled_from([m.ERR_BAD_REQUEST, m.ERR_INTERNAL]),
         message=st.text(max_size=200),
     ),
+    m.MapRequest: st.builds(m.MapRequest, header=headers),
+    m.MapReply: map_replies(),
 }
 any_message = st.one_of(*STRATEGIES.values())
 

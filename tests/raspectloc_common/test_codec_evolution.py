@@ -4,6 +4,7 @@ order, and the strictness that stays (types, missing fields, sizes, type names, 
 
 from __future__ import annotations
 
+import hashlib
 import logging
 
 import msgpack
@@ -41,6 +42,9 @@ def _examples() -> dict[type, m.Message]:
         m.Ack(header=H), m.ErrorReply(header=H, code="bad_request"),
         m.ReplayControlRequest(header=H, command="pause"),
         m.ReplayControlReply(header=H, state="paused", published=1, total=2),
+        m.MapRequest(header=H),
+        m.MapReply(header=H, source="r.mcap:map.tar", media_type="application/x-tar",
+                   archive=b"tar", sha256=hashlib.sha256(b"tar").hexdigest()),
     ]  # fmt: skip
     out = {type(x): x for x in msgs}
     assert set(out) == set(m.MESSAGE_TYPES.values())

@@ -20,6 +20,7 @@ from raspectloc_common.recording import SkippedMessages, iter_messages, iter_raw
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "recordings"
 ALL = sorted(FIXTURES.glob("*.mcap"))
 FIXTURE_0_2 = FIXTURES / "0.2-dev-every-type.mcap"
+FIXTURE_MAP = FIXTURES / "0.2-dev-map-service.mcap"  # MapRequest / MapReply, added after it
 
 # What make_fixture_0_2.py wrote (it prints these counts; README.md lists them too).
 COUNTS_0_2 = {
@@ -45,6 +46,30 @@ ADDED_SINCE_0_1 = {
 
 def test_the_fixtures_are_there():
     assert FIXTURES / "0.1.0-hotel-probe36.mcap" in ALL and FIXTURE_0_2 in ALL
+    assert FIXTURE_MAP in ALL
+
+
+def test_every_message_type_is_pinned_by_a_fixture():
+    """A new type gets a fixture written by the version that adds it."""
+    seen = {type(d.message) for path in ALL for d in iter_messages(path)}
+    assert seen == set(m.MESSAGE_TYPES.values())
+
+
+def test_the_map_fixture_carries_a_map_that_loads_and_its_reply():
+    from raspectloc_common.map_archive import attached_map_archive, load_map_archive
+    from raspectloc_common.material_map import MaterialMap
+
+    archive = attached_map_archive(FIXTURE_MAP)
+    loaded = load_map_archive(archive, str(FIXTURE_MAP))
+    hotel = MaterialMap.load(FIXTURES.parents[2] / "maps" / "hotel")
+    assert loaded.spectrum_names == hotel.spectrum_names
+    assert (loaded.material_id == hotel.material_id).all()
+    decoded = list(iter_messages(FIXTURE_MAP))
+    assert [(d.topic, type(d.message).TYPE_NAME) for d in decoded] == [
+        ("srv/map/get", "MapRequest"), ("srv/map/get/reply", "MapReply"),
+        ("srv/map/get", "MapRequest"), ("srv/map/get/reply", "ErrorReply"),
+    ]  # fmt: skip
+    assert decoded[1].message.archive == archive
 
 
 @pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
@@ -100,7 +125,10 @@ def test_the_0_2_fixture_holds_every_type_and_every_added_field():
     assert [a[:2] for a in info.attachments] == [("deployment.yaml", "application/yaml")]
     decoded = list(iter_messages(FIXTURE_0_2))
     assert Counter((d.topic, type(d.message).TYPE_NAME) for d in decoded) == COUNTS_0_2
-    assert {type(d.message) for d in decoded} == set(m.MESSAGE_TYPES.values())
+    assert {type(d.message) for d in decoded} == set(m.MESSAGE_TYPES.values()) - {
+        m.MapRequest,
+        m.MapReply,
+    }
     for d in decoded:  # the data keys carry the types the recorder accepts on them
         expected = keys.DATA_TYPES.get(d.topic)
         assert expected is None or type(d.message) is expected, d.topic

@@ -19,6 +19,7 @@ leave only such a change decodes and is drawn again like any other still-valid m
 from __future__ import annotations
 
 import ast
+import hashlib
 import os
 import re
 import threading
@@ -94,6 +95,9 @@ def _examples() -> dict[type, m.Message]:
         m.Ack(header=h, message="ok"), m.ErrorReply(header=h, code="bad_request", message="x"),
         m.ReplayControlRequest(header=h, command="status"),
         m.ReplayControlReply(header=h, state="paused", published=1, total=2),
+        m.MapRequest(header=h),
+        m.MapReply(header=h, source="r.mcap:map.tar", media_type="application/x-tar",
+                   archive=b"tar", sha256=hashlib.sha256(b"tar").hexdigest()),
         m.LidarScan(header=h, angles=np.linspace(-3.0, 3.0, 8), ranges=np.full(8, 2.0),
                     range_min=0.1, range_max=12.0, mount=pose, sensor_id="sim-lidar"),
     ]  # fmt: skip
