@@ -11,6 +11,9 @@
 - ``sum_panorama_simultaneous``: the same sum with the categories read straight from the
   panorama for readings that share the particle's pose (a full sweep), without building the
   (N, R) category array.
+- ``cells_to_cast`` and ``sum_panorama_offsets``: the same for readings taken from different
+  sensor poses (a rotating probe on a moving robot): each reading's sensor pose, cell and bin
+  computed in the loop, so the cost per update does not depend on how the readings are grouped.
 
 Why: per update the filter touches 1,000 particles x 361 beams; numpy's fancy indexing builds
 several (N, R) temporaries for that, and each new cell needs 360 rays cast. Measured in
@@ -227,4 +230,82 @@ if numba is not None:
                     out[i, r] = outside
                 else:
                     out[i, r] = field[row, col]
+        return out
+
+    @numba.njit(cache=True)
+    def cells_to_cast(slot_grid, queued, origin_x, origin_y, resolution, poses, offsets, out):
+        """Linear indices (row * W + col) into ``out`` of the free cells not cast yet (slot -1)
+        under the sensor poses ``poses[i] ⊕ offsets[r]``, each once; returns how many.
+
+        ``queued`` (H, W) uint8 marks cells already listed (they stop being -1 once cast).
+        """
+        h, w = slot_grid.shape
+        k = 0
+        for i in range(poses.shape[0]):
+            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            for r in range(offsets.shape[0]):
+                # As observation.reading_poses and MaterialMap.world_to_cell, operation for
+                # operation, so that the cell is the numpy path's.
+                sx = x + c * offsets[r, 0] - s * offsets[r, 1]
+                sy = y + s * offsets[r, 0] + c * offsets[r, 1]
+                col = int(math.floor((sx - origin_x) / resolution))
+                row = int(math.floor((sy - origin_y) / resolution))
+                if col < 0 or row < 0 or col >= w or row >= h:
+                    continue
+                if slot_grid[row, col] == -1 and queued[row, col] == 0:
+                    queued[row, col] = 1
+                    out[k] = row * w + col
+                    k += 1
+        return k
+
+    @numba.njit(cache=True, parallel=True)
+    def sum_panorama_offsets(
+        panorama, slot_grid, origin_x, origin_y, resolution, poses, offsets, bearings,
+        bin_width, table,
+    ):  # fmt: skip
+        """out[i] = sum_r table[r, panorama[slot(p_i ⊕ o_r), bin(yaw_i + o_r.yaw + b_r)] + 1].
+
+        For readings taken from different sensor poses (a rotating probe on a moving robot):
+        the sensor pose of reading r is ``poses[i] ⊕ offsets[r]``; its cell's panorama row
+        (``slot_grid``: >= 0 a row, < 0 not a free cell -> category 0) at the beam's bin.
+        Every free cell reached must have been cast first (``cells_to_cast``). No (N, R)
+        array.
+        """
+        h, w = slot_grid.shape
+        n, r_count, bins = poses.shape[0], offsets.shape[0], panorama.shape[1]
+        # Bin positions as sum_panorama_simultaneous: reduced to [0, bins) once per reading
+        # (its yaw offset plus bearing, shifted by half a bin) and once per particle.
+        reading_pos = np.empty(r_count)
+        for r in range(r_count):
+            v = (offsets[r, 2] + bearings[r]) / bin_width
+            reading_pos[r] = v - bins * math.floor(v / bins) + 0.5
+        out = np.zeros(n)
+        for i in numba.prange(n):  # particles are independent: both cores
+            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            yaw_pos = yaw / bin_width
+            yaw_pos -= bins * math.floor(yaw_pos / bins)
+            acc = 0.0
+            for r in range(r_count):
+                # The sensor's cell as observation.reading_poses and MaterialMap.world_to_cell
+                # compute it, operation for operation.
+                sx = x + c * offsets[r, 0] - s * offsets[r, 1]
+                sy = y + s * offsets[r, 0] + c * offsets[r, 1]
+                col = int(math.floor((sx - origin_x) / resolution))
+                row = int(math.floor((sy - origin_y) / resolution))
+                if col < 0 or row < 0 or col >= w or row >= h:
+                    acc += table[r, 0]
+                    continue
+                slot = slot_grid[row, col]
+                if slot < 0:
+                    acc += table[r, 0]
+                    continue
+                b = int(yaw_pos + reading_pos[r])
+                if b >= bins:
+                    b -= bins
+                    if b >= bins:
+                        b -= bins
+                acc += table[r, panorama[slot, b] + 1]
+            out[i] = acc
         return out

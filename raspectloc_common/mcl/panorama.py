@@ -49,6 +49,7 @@ class PanoramaCache:
         self._ranges_mm = np.empty((0, self.bins), dtype=np.uint16)
         self._material = np.empty((0, self.bins), dtype=np.int8)
         self._filled = 0
+        self._queued: np.ndarray | None = None  # cells listed by sum_offsets (compiled path)
         self.rays_cast = 0
 
     @property
@@ -100,6 +101,36 @@ class PanoramaCache:
         return _kernels.sum_panorama_simultaneous(
             self._material, np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(yaws),
             np.ascontiguousarray(bearings), self.bin_width, np.ascontiguousarray(table),
+        )  # fmt: skip
+
+    def sum_offsets(
+        self, poses: np.ndarray, offsets: np.ndarray, bearings: np.ndarray, table: np.ndarray
+    ) -> np.ndarray | None:
+        """sum_r table[r, material + 1] over readings from the sensor poses ``poses ⊕ offsets``
+        (N, 3) and (R, 3), casting the cells they reach first; None without the compiled
+        kernels. The same sums as ``gather_material`` on ``reading_poses`` (up to the bin of a
+        beam within 1e-12 of a bin edge), with no (N, R) array."""
+        if not _kernels.available:
+            return None
+        grid = self.map
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        offsets = np.ascontiguousarray(offsets, dtype=np.float64)
+        if self._queued is None:
+            self._queued = np.zeros(self._slot.shape, dtype=np.uint8)
+        ox, oy, res = float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution)
+        # First the cells the readings reach that have no panorama yet (a cheap pass: no
+        # panorama or table reads), then the sums. Summing first and redoing the particles
+        # that met a new cell was slower: a converged cloud entering new ground meets new
+        # cells with nearly every particle (measured at 100,000 particles x 36 readings).
+        found = np.empty(min(self._slot.size, poses.shape[0] * offsets.shape[0]), dtype=np.int64)
+        k = _kernels.cells_to_cast(self._slot, self._queued, ox, oy, res, poses, offsets, found)
+        if k:
+            linear = found[:k]
+            self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
+        return _kernels.sum_panorama_offsets(
+            self._material, self._slot, ox, oy, res, poses, offsets,
+            np.ascontiguousarray(bearings, dtype=np.float64), self.bin_width,
+            np.ascontiguousarray(table),
         )  # fmt: skip
 
     def gather_range(self, slots: np.ndarray, angles: np.ndarray) -> np.ndarray:

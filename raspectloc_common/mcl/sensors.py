@@ -387,6 +387,10 @@ class MaterialBeamModel:
             )
             if total is not None:
                 return total
+        else:
+            total = geometry.cache.sum_offsets(geometry.poses, obs.offsets, obs.bearings, per_beam)
+            if total is not None:
+                return total
         return sum_rows(per_beam, cls.categories(geometry))
 
 

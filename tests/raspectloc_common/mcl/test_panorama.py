@@ -67,3 +67,31 @@ def test_bad_parameters(room):
         PanoramaCache(room, bins=2)
     with pytest.raises(ValueError, match="max_range"):
         PanoramaCache(room, max_range=100.0)
+
+
+def test_rotating_sums_equal_the_gathered_categories(room):
+    """The compiled per-reading-pose sum (a rotating probe on a moving robot) gives the sums of
+    the numpy path's categories: sensor poses off the map, in walls and in cells never cast."""
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    from raspectloc_common.mcl.observation import reading_poses
+    from raspectloc_common.mcl.sensors import sum_rows
+
+    rng = np.random.default_rng(3)
+    n, r = 400, 36
+    # Particles over the room and a margin around it (off the map, inside walls).
+    poses = np.column_stack([rng.uniform(-1.0, 9.0, n), rng.uniform(-1.0, 7.0, n),
+                             rng.uniform(-7.0, 7.0, n)])  # fmt: skip
+    offsets = np.column_stack([np.linspace(-0.6, 0.0, r), rng.normal(0, 0.1, r),
+                               np.linspace(-0.4, 0.0, r)])  # fmt: skip
+    bearings = np.linspace(-np.pi, np.pi, r, endpoint=False)
+    table = rng.normal(size=(r, 5))
+    fast_cache, slow_cache = PanoramaCache(room, 360, 12.0), PanoramaCache(room, 360, 12.0)
+    fast = fast_cache.sum_offsets(poses, offsets, bearings, table)
+    at = reading_poses(poses, offsets)
+    category = slow_cache.gather_material(slow_cache.slots(at[..., :2]), at[..., 2] + bearings) + 1
+    np.testing.assert_allclose(fast, sum_rows(table, category), rtol=1e-13, atol=1e-13)
+    assert fast_cache.cells_filled == slow_cache.cells_filled > 0  # the same cells, cast once
+    cast = fast_cache.rays_cast
+    fast_cache.sum_offsets(poses, offsets, bearings, table)
+    assert fast_cache.rays_cast == cast

@@ -135,14 +135,19 @@ def test_material_likelihood_field_prefers_the_matching_material(room):
     assert np.all(good > bad)
 
 
+@pytest.mark.parametrize("simultaneous", [True, False], ids=["sweep", "rotating"])
 @pytest.mark.parametrize("combination", ["tempered_product", "sum_of_cubes"])
-def test_categorical_fast_path_equals_general_combination(room, combination):
+def test_categorical_fast_path_equals_general_combination(room, combination, simultaneous):
     model = MaterialBeamModel(room, MaterialBeamModelParams(), 12.0)
     rng = np.random.default_rng(4)
     poses = np.column_stack(
         [rng.uniform(0.2, 7.8, 200), rng.uniform(0.2, 5.8, 200), rng.uniform(-3, 3, 200)]
     )
-    geo = ScanGeometry(poses, _observation(), PanoramaCache(room, 360, 12.0))
+    obs = _observation()
+    if not simultaneous:  # each reading from its own sensor pose (motion during the rotation)
+        obs = Observation(rng.normal(0, [0.3, 0.1, 0.2], (4, 3)), obs.bearings, obs.ranges,
+                          obs.has_spectrum, obs.material_likelihood)  # fmt: skip
+    geo = ScanGeometry(poses, obs, PanoramaCache(room, 360, 12.0))
     general = combine(None, model.probabilities(geo), 0.0, 0.7, combination, 0.3)
     fast = combine_categorical(
         model.table(geo.obs), lambda t: model.summed(geo, t), 0.7, combination, 0.3
