@@ -9,6 +9,10 @@ then renders one section per test plus the outcome of each test (passed, failed,
     python benchmarks/reliability.py --report benchmarks/reports/2026-12-14-reliability.md
 
 Takes about as long as the reliability tests (a few minutes on the 2-core machine).
+
+``--soak REPORT.md`` adds the slopes of a soak run (benchmarks/soak.py: an hour is a benchmark,
+not a test) from that report's raw samples (REPORT.jsonl beside it), recomputed here with the
+soak script's own fit so both reports agree.
 """
 
 from __future__ import annotations
@@ -33,7 +37,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--report", type=Path, default=None, help="markdown report to write")
     parser.add_argument("-k", default=None, help="only tests matching this pytest -k expression")
+    parser.add_argument("--soak", type=Path, default=None,
+                        help="a benchmarks/soak.py report whose slopes to include")  # fmt: skip
     args = parser.parse_args()
+    if args.soak is not None and not args.soak.with_suffix(".jsonl").is_file():
+        parser.error(f"--soak: {args.soak.with_suffix('.jsonl')} (the raw samples) not found")
     report_path = args.report or (
         REPO / "benchmarks" / "reports" / f"{time.strftime('%Y-%m-%d')}-reliability.md"
     )
@@ -53,6 +61,8 @@ def main() -> int:
         figures = read_figures(figures_file)
     command = " ".join(["python", "benchmarks/reliability.py", *sys.argv[1:]])
     report = render(command, outcomes, figures, elapsed)
+    if args.soak is not None:
+        report.add("Soak (benchmarks/soak.py)", soak_section(args.soak))
     report.write(report_path)
     print(f"wrote {report_path} (pytest exit status {status})")
     return 0 if status == 0 else 1
@@ -110,6 +120,25 @@ def render(command: str, outcomes: dict, figures: list[dict], elapsed: float) ->
         rows = [(name, str(value).replace("|", "/")) for name, value in flatten(record["figures"])]
         report.add(f"`{record['test']}`", markdown_table(["figure", "value"], rows))
     return report
+
+
+def soak_section(path: Path) -> list[str]:
+    """The slopes of a soak run (its raw samples), with the report they come from."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from soak import SLOPE_QUANTITIES, slope_rows
+
+    rows = [json.loads(ln) for ln in path.with_suffix(".jsonl").read_text().splitlines() if ln]
+    head = path.read_text(encoding="utf-8").splitlines()
+    warmup = next((float(w.split("--warmup-s ")[1].split()[0]) for w in head
+                   if "--warmup-s " in w), 300.0)  # fmt: skip
+    span = rows[-1]["t_s"] if rows else 0.0
+    return [
+        f"- from `{path.name}` ({len(rows)} samples over {span / 60:.0f} min; slopes after "
+        f"{warmup:g} s; world = map, SIMULATED): what grows over an hour of deploy/sim.yaml",
+        "",
+        *markdown_table(["quantity", "unit", "median", "min", "max", "slope [unit / h]",
+                         "samples"], slope_rows(rows, warmup, SLOPE_QUANTITIES)),
+    ]  # fmt: skip
 
 
 if __name__ == "__main__":

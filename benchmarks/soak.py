@@ -167,6 +167,31 @@ def slope_per_hour(rows: list[dict], key: str, warmup_s: float) -> tuple[float, 
     return float(np.polyfit(t / 3600.0, v, 1)[0]), len(pts)
 
 
+SLOPE_QUANTITIES = (
+    ("localiser_rss_mb", "localiser RSS", "MB"), ("recorder_rss_mb", "recorder RSS", "MB"),
+    ("probe_rss_mb", "probe RSS", "MB"), ("odometry_rss_mb", "odometry RSS", "MB"),
+    ("p50_ms", "latency p50", "ms"), ("p99_ms", "latency p99", "ms"),
+    ("localiser_cpu_pct", "localiser CPU", "% core"),
+    ("median_error_m", "median position error", "m"),
+    ("recording_mb", "recording size", "MB"),
+)  # fmt: skip
+"""(sample key, label, unit) of the quantities whose slopes the reports list."""
+
+
+def slope_rows(rows: list[dict], warmup_s: float, quantities=SLOPE_QUANTITIES) -> list[list]:
+    """[label, unit, median, min, max, slope per hour, samples] per quantity after the warm-up."""
+    out = []
+    for key, label, unit in quantities:
+        vals = [r[key] for r in rows if r["t_s"] >= warmup_s and r.get(key) is not None]
+        fit = slope_per_hour(rows, key, warmup_s)
+        if fit is None or not vals:
+            continue
+        digits = 3 if unit == "m" else 1
+        out.append([label, unit, _f(float(np.median(vals)), digits), _f(min(vals), digits),
+                    _f(max(vals), digits), f"{fit[0]:+.{digits + 1}f}", fit[1]])  # fmt: skip
+    return out
+
+
 def check_recording(path: Path) -> dict[str, Any]:
     """``raspectloc info --check``'s result (every message decoded) and the message count."""
     from raspectloc_common.recording import read_info
@@ -259,22 +284,7 @@ def write_report(out: dict[str, Any], args: argparse.Namespace, command: str, he
          "- the machine was otherwise quiet (load <= 1.5 in every sample)"),
         f"- raw samples: `{raw.name}`",
     ])  # fmt: skip
-    slopes = []
-    for key, label, unit in [
-        ("localiser_rss_mb", "localiser RSS", "MB"), ("recorder_rss_mb", "recorder RSS", "MB"),
-        ("probe_rss_mb", "probe RSS", "MB"), ("odometry_rss_mb", "odometry RSS", "MB"),
-        ("p50_ms", "latency p50", "ms"), ("p99_ms", "latency p99", "ms"),
-        ("localiser_cpu_pct", "localiser CPU", "% core"),
-        ("median_error_m", "median position error", "m"),
-        ("recording_mb", "recording size", "MB"),
-    ]:  # fmt: skip
-        vals = [r[key] for r in rows if r["t_s"] >= args.warmup_s and r.get(key) is not None]
-        fit = slope_per_hour(rows, key, args.warmup_s)
-        if fit is None or not vals:
-            continue
-        digits = 3 if unit == "m" else 1
-        slopes.append([label, unit, _f(float(np.median(vals)), digits), _f(min(vals), digits),
-                       _f(max(vals), digits), f"{fit[0]:+.{digits + 1}f}", fit[1]])  # fmt: skip
+    slopes = slope_rows(rows, args.warmup_s, SLOPE_QUANTITIES)
     report.add(
         "Slopes (after the warm-up)",
         markdown_table(
