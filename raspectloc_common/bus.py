@@ -36,6 +36,7 @@ import zenoh
 
 from raspectloc_common import keys
 from raspectloc_common.codec import decode_as, encode
+from raspectloc_common.config import KeyPath, key_error
 from raspectloc_common.errors import CodecError, ConfigError, RaSpectLocError
 from raspectloc_common.messages import ERR_BAD_REQUEST, ERR_INTERNAL, ErrorReply, Message
 from raspectloc_common.watchdog import LoopWatchdog
@@ -70,17 +71,17 @@ class QueryError(BusError):
         self.code = code
 
 
-def _check_endpoint(value: Any, where: str, listen: bool) -> str:
+def _check_endpoint(value: Any, where: KeyPath, listen: bool) -> str:
     match = _ENDPOINT.fullmatch(value) if isinstance(value, str) else None
     if match is None:
-        raise ConfigError(f"{where}: {value!r} is not an endpoint such as 'tcp/127.0.0.1:7447'")
+        raise key_error(where, f"{value!r} is not an endpoint such as 'tcp/127.0.0.1:7447'")
     proto, address = match.group(1), match.group(2)
     if proto in _INET:
         hp = _HOST_PORT.fullmatch(address)
         lowest = 0 if listen else 1  # port 0 = any free port, only meaningful to listen on
         if hp is None or not lowest <= int(hp.group(2)) <= 65535:
-            raise ConfigError(
-                f"{where}: {value!r} needs host:port with port {lowest}..65535 after '{proto}/'"
+            raise key_error(
+                where, f"{value!r} needs host:port with port {lowest}..65535 after '{proto}/'"
             )
     return value
 
@@ -109,7 +110,7 @@ class BusConfig:
             value = getattr(self, name)
             if isinstance(value, str) or not isinstance(value, tuple | list):
                 raise ConfigError(f"{name}: expected a list of endpoints, got {value!r}")
-            checked = tuple(_check_endpoint(e, f"{name}[{i}]", listen) for i, e in enumerate(value))
+            checked = tuple(_check_endpoint(e, (name, i), listen) for i, e in enumerate(value))
             object.__setattr__(self, name, checked)
         if not isinstance(self.multicast_scouting, bool):
             raise ConfigError(

@@ -15,7 +15,20 @@ class RaSpectLocError(Exception):
 
 
 class ConfigError(RaSpectLocError, ValueError):
-    """A configuration file, field or value is wrong (names the file, field and value)."""
+    """A configuration file, field or value is wrong (names the file, field and value).
+
+    ``key_path`` (mapping keys and list indices, e.g. ``("router", "listen", 0)``) is where the
+    offending value sits relative to the mapping being read, and ``reason`` what is wrong with
+    it, without the path; ``config.from_mapping`` sets both (``()`` and the whole text when not
+    known), so a caller can place the error in its own file (``services/supervisor``).
+    """
+
+    def __init__(
+        self, *args: object, key_path: tuple[str | int, ...] = (), reason: str | None = None
+    ) -> None:
+        super().__init__(*args)
+        self.key_path = tuple(key_path)
+        self.reason = str(self) if reason is None else reason
 
 
 class MapError(RaSpectLocError):

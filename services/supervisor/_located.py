@@ -14,17 +14,14 @@ from typing import Any
 
 import yaml
 
+from raspectloc_common import config
+from raspectloc_common.config import KeyPath
 from raspectloc_common.errors import ConfigError
-
-KeyPath = tuple[str | int, ...]
 
 
 def dotted(path: KeyPath) -> str:
     """``('services', 'probe', 'after', 0)`` -> ``'services.probe.after[0]'``."""
-    out = ""
-    for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
+    return config.dotted(path) or "(top level)"
 
 
 class Located:
@@ -44,7 +41,8 @@ class Located:
 
     def error(self, path: KeyPath, message: str) -> ConfigError:
         """A ConfigError ``FILE:LINE: key.path: message``."""
-        return ConfigError(f"{self.path}:{self.line(path)}: {dotted(path)}: {message}")
+        text = f"{self.path}:{self.line(path)}: {dotted(path)}: {message}"
+        return ConfigError(text, key_path=path, reason=message)
 
 
 def load_located(path: str | Path) -> Located:

@@ -2,8 +2,8 @@
 
 ``Security`` holds the CA, the identities (certificate CN = identity name) and what each identity
 may send; it renders the ``transport/link/tls`` settings of a session and the ``access_control``
-of a router. The YAML is validated in ``deployment.py``; this module only maps the validated
-model onto Zenoh's configuration.
+of a router. ``SecurityFile`` is the section as written (read by ``config.from_mapping`` with the
+rest of the deployment file); its ``security(workdir)`` is the checked model.
 
 Fleets: an identity whose access names ``robots`` is confined to those robots' key roots
 (``keys.root_for(robot)``): it may send, read and subscribe there and nowhere else, so robot
@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from raspectloc_common import keys
+from raspectloc_common.config import key_error
+from raspectloc_common.errors import ConfigError
 
 ACL_MESSAGES = (
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -61,12 +63,89 @@ class Access:
     it may read; empty = the deployment's root (and it reads everything there)."""
 
     def __post_init__(self) -> None:
-        for robot in self.robots:
-            keys.validate_chunk(robot, "robot")
+        for i, robot in enumerate(self.robots):
+            try:
+                keys.validate_chunk(robot, "robot")
+            except ConfigError as e:
+                raise key_error(("robots", i), str(e)) from None
+        for what in ACCESS_RIGHTS:
+            for i, expr in enumerate(getattr(self, what)):
+                chunks = expr.split("/")
+                if expr.startswith("/") or not all(chunks) or any(c in expr for c in "#?$ "):
+                    raise key_error(
+                        (what, i), f"{expr!r} is not a key expression relative to the root"
+                    )
 
     def roots(self, default: list[str]) -> list[str]:
         """The key roots this entry applies to (``default``: the deployment's)."""
         return [keys.root_for(r) for r in self.robots] or list(default)
+
+
+@dataclass(frozen=True)
+class IdentityFile:
+    """``security.identities.<name>:`` as written; default ``<certs>/<name>[-key].pem``."""
+
+    certificate: str | None = None
+    key: str | None = None
+
+
+@dataclass(frozen=True)
+class SecurityFile:
+    """The ``security:`` section as written (``config.from_mapping``); ``identities`` may be a
+    list of names (each with its default files). Paths are relative to the workdir."""
+
+    certs: str = "."
+    ca: str | None = None
+    """Default: ``<certs>/ca.pem``."""
+    identities: Mapping[str, IdentityFile] | tuple[str, ...] | None = None
+    access: Mapping[str, Access] | None = None
+
+    def __post_init__(self) -> None:
+        ids = self.identities or {}
+        if isinstance(ids, tuple):
+            ids = {name: IdentityFile() for name in ids}
+        object.__setattr__(self, "identities", ids)
+        object.__setattr__(self, "access", self.access or {})
+        if not ids:
+            raise key_error(("identities",), "no identities given (e.g. [robot, base])")
+        for name in ids:
+            try:
+                keys.validate_chunk(name, "identity")
+            except ConfigError as e:
+                raise key_error(("identities", name), str(e)) from None
+        for name in self.access:
+            if name not in ids:
+                raise key_error(("access", name), f"{name!r} is not under identities")
+
+    def security(self, workdir: Path) -> Security:
+        """The model, paths absolute; the CA and the certificates must exist (the keys are
+        checked on their own hosts, ``Deployment.check_files``). Errors name the key."""
+        certs = _path(("certs",), self.certs, workdir)
+        ca = _path(("ca",), _or(self.ca, certs / "ca.pem"), workdir, must_exist=True)
+        identities = {}
+        for name, ident in self.identities.items():
+            at = ("identities", name)
+            cert = _or(ident.certificate, certs / f"{name}.pem")
+            key = _or(ident.key, certs / f"{name}-key.pem")
+            identities[name] = TlsIdentity(
+                name, _path((*at, "certificate"), cert, workdir, must_exist=True),
+                _path((*at, "key"), key, workdir),
+            )  # fmt: skip
+        return Security(ca, identities, self.access)
+
+
+def _or(value: str | None, default: Path) -> str:
+    return str(default) if value is None else value
+
+
+def _path(at: tuple[str, ...], value: str, workdir: Path, must_exist: bool = False) -> Path:
+    if not value:
+        raise key_error(at, f"expected a path, got {value!r}")
+    path = (workdir / value).resolve()
+    if must_exist and not path.is_file():
+        raise key_error(at, f"{path} not found (relative to workdir {workdir}; make "
+                        "certificates with raspectloc certs)")  # fmt: skip
+    return path
 
 
 @dataclass(frozen=True)

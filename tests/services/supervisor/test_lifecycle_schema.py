@@ -55,9 +55,9 @@ BAD = {
     "zero interval": (GOOD + "    restart: {interval_s: 0}\n", 11,
                       r"restart\.interval_s: expected a number > 0 \[s\], got 0"),
     "text interval": (GOOD + "    restart: {interval_s: soon}\n", 11,
-                      r"restart\.interval_s: expected a number > 0 \[s\], got 'soon'"),
+                      r"restart\.interval_s: expected a number, got 'soon'"),
     "bad reaction": (GOOD + "    on_dependency_restart: reboot\n", 11,
-                     r"on_dependency_restart: 'reboot' is not one of ignore, notify, restart"),
+                     r"on_dependency_restart: 'reboot' is not one of 'ignore', 'notify', 'restart'"),
     "reaction without after": (
         GOOD.replace("  a:\n", "  a:\n    on_dependency_restart: notify\n"), 7,
         r"services\.a\.on_dependency_restart: needs an 'after' list"),
