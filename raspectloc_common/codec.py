@@ -167,6 +167,33 @@ def _decode_array(value: Any, where: str, allowed: tuple[str, ...], ndim: int) -
     return arr
 
 
+def _encode_counts(arr: np.ndarray) -> dict[str, Any]:
+    """ProbeScan spectra: floats as any array; uint16 counts byte-planar (all low bytes, then
+    all high bytes), which the recording's chunk compression packs about a third smaller."""
+    if arr.dtype != np.uint16:
+        return _encode_array(arr, FLOATS)
+    little = np.ascontiguousarray(arr, dtype="<u2")
+    planes = little.view(np.uint8).reshape(-1, 2).T.tobytes()
+    return {"dtype": "<u2", "shape": list(little.shape), "data": planes, "layout": BYTE_PLANES}
+
+
+def _decode_counts(value: Any, where: str) -> np.ndarray:
+    if not (isinstance(value, dict) and "layout" in value):
+        return _decode_array(value, where, FLOATS, 2)
+    if value["layout"] != BYTE_PLANES:
+        raise _fail(f"{where}.layout", repr(BYTE_PLANES), value["layout"])
+    if set(value) != {"dtype", "shape", "data", "layout"}:
+        raise _fail(where, "a byte-planar array map with keys dtype, shape, data, layout", value)
+    plain = _decode_array({k: value[k] for k in ("dtype", "shape", "data")}, where, ("<u2",), 2)
+    shape = plain.shape
+    planes = np.frombuffer(value["data"], dtype=np.uint8).reshape(2, -1)
+    return np.ascontiguousarray(planes.T).view("<u2").reshape(shape)
+
+
+BYTE_PLANES = "byteplanes"
+COUNTS: Kind = (_encode_counts, _decode_counts)
+
+
 def array(allowed: tuple[str, ...], ndim: int) -> Kind:
     return (lambda v: _encode_array(v, allowed)), (lambda v, w: _decode_array(v, w, allowed, ndim))
 
@@ -202,7 +229,7 @@ _BODIES: dict[type, dict[str, Kind]] = {
         "stamps_ns": array(("<i8",), 1),
         "bearings": array(("<f8",), 1),
         "ranges": array(("<f8",), 1),
-        "spectra": array(FLOATS, 2),
+        "spectra": COUNTS,
         "has_spectrum": array(("|b1",), 1),
         "axis": AXIS,
         "integration_time_s": FLOAT,

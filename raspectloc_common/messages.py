@@ -116,6 +116,33 @@ def _array(name: str, value: Any, kinds: str, dtype: Any, ndim: int) -> np.ndarr
     return out
 
 
+def _spectra(value: Any) -> np.ndarray:
+    """ProbeScan spectra: uint16 kept as uint16 (integer counts), else float32 / float64."""
+    if isinstance(value, np.ndarray) and value.dtype == np.uint16:
+        return _array("spectra", value, "u", np.uint16, 2)
+    return _array("spectra", value, "iuf", None, 2)
+
+
+def integer_counts(spectra: Any) -> np.ndarray:
+    """``spectra`` as uint16 when that is lossless (every value an integer in 0..65535, as an
+    instrument's ADC counts are), else unchanged: what a probe driver puts in a ProbeScan."""
+    arr = np.asarray(spectra)
+    if arr.dtype == np.uint16 or arr.size == 0:
+        return arr
+    if arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)):
+            return arr
+        lo, hi = float(arr.min()), float(arr.max())
+        if lo < 0 or hi > 65535 or not np.array_equal(arr, np.rint(arr)):
+            return arr
+    elif arr.dtype.kind in "iu":
+        if int(arr.min()) < 0 or int(arr.max()) > 65535:
+            return arr
+    else:
+        return arr
+    return arr.astype(np.uint16)
+
+
 def _finite(name: str, arr: np.ndarray) -> None:
     if not np.all(np.isfinite(arr)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
@@ -243,7 +270,10 @@ class ProbeScan(Message):
     stamps_ns : ndarray int64, shape (R,), acquisition time of each reading [ns], >= 0
     bearings : ndarray float64, shape (R,), [rad], robot frame, finite
     ranges : ndarray float64, shape (R,), [m], >= 0; NaN = no range for that reading
-    spectra : ndarray float32 or float64, shape (R, n), raw counts, finite
+    spectra : ndarray float32, float64 or uint16, shape (R, n), raw counts, finite. uint16
+        (added in 0.2; ``integer_counts``): an instrument's integer counts as they are,
+        written byte-planar on the wire (codec), which compresses about a third better in
+        recordings than the same integers as float32; consumers convert to float.
     has_spectrum : ndarray bool, shape (R,); False = the reading has no spectrum (hit nothing
         or beyond the probe's range); its row of ``spectra`` is then meaningless (send zeros).
         A mask rather than NaN rows, so that any NaN in a spectrum is always a fault.
@@ -290,7 +320,7 @@ class ProbeScan(Message):
             "bearings": _array("bearings", self.bearings, "iuf", np.float64, 1),
             "ranges": _array("ranges", self.ranges, "iuf", np.float64, 1),
             "has_spectrum": _array("has_spectrum", self.has_spectrum, "b", np.bool_, 1),
-            "spectra": _array("spectra", self.spectra, "iuf", None, 2),
+            "spectra": _spectra(self.spectra),
         }
         names = ["bearings", "ranges", "has_spectrum"]
         if self.valid is not None:

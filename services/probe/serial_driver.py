@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from raspectloc_common.errors import DriverError
-from raspectloc_common.messages import Header, ProbeScan
+from raspectloc_common.messages import Header, ProbeScan, integer_counts
 from raspectloc_common.spectra import SpectralAxis, resample
 from services.probe import serial_protocol as sp
 from services.probe.driver_api import (
@@ -635,7 +635,7 @@ class SerialProbeDriver:
             stamps_ns=stamps,
             bearings=np.array([row[1] for row in rows]),
             ranges=np.full(len(rows), np.nan),
-            spectra=np.stack([row[2] for row in rows]),
+            spectra=integer_counts(np.stack([row[2] for row in rows])),  # uint16 if lossless
             has_spectrum=np.array([row[3] for row in rows]),
             axis=self._axis,
             integration_time_s=rows[0][4],

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from raspectloc_common.messages import Header, ProbeScan
+from raspectloc_common.messages import Header, ProbeScan, integer_counts
 from raspectloc_common.sim.spec import ScenarioSpec
 from services.probe.driver_api import DriverContext, ProbeSettings, ScanChunk, to_ns
 
@@ -164,8 +164,10 @@ class SimProbeDriver:
         spectra = np.where(has[:, None], readings.spectra[lo:hi], 0.0)  # message: zeros, not NaN
         if self._counts_fit_float32:
             # ADC counts are whole numbers up to full scale: float32 holds them exactly and
-            # halves the payload (and the recordings; benchmarks/reports/2026-12-14-replay.md).
-            spectra = spectra.astype(np.float32)
+            # halves the payload (and the recordings; benchmarks/reports/2026-12-14-replay.md);
+            # up to 65535 they go as uint16, a third smaller again once compressed
+            # (benchmarks/reports/2026-12-17-recording-size.md).
+            spectra = integer_counts(spectra.astype(np.float32))
         # The probe's own clock (the preset's clock offset and drift), not the release times.
         stamps = to_ns(readings.stamps[lo:hi])
         # A saturated reading is flagged, as an instrument's driver does (None: none this scan).

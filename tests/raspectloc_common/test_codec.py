@@ -44,15 +44,17 @@ def scans(draw):
     r, n = draw(st.integers(0, 5)), draw(st.integers(2, 6))
     steps = draw(hnp.arrays(np.float64, n - 1, elements=st.floats(0.5, 50.0)))
     axis = SpectralAxis(100.0 + np.concatenate([[0.0], np.cumsum(steps)]))
-    dtype = draw(st.sampled_from([np.float32, np.float64]))
+    dtype = draw(st.sampled_from([np.float32, np.float64, np.uint16]))
     width = 32 if dtype is np.float32 else 64
+    values = (st.integers(0, 65535) if dtype is np.uint16
+              else st.floats(-1e6, 1e6, width=width))  # fmt: skip
     rng_elems = st.one_of(st.just(float("nan")), st.floats(0.0, 1e3))
     return m.ProbeScan(
         header=draw(headers),
         stamps_ns=draw(hnp.arrays(np.int64, r, elements=i64)),
         bearings=draw(hnp.arrays(np.float64, r, elements=finite)),
         ranges=draw(hnp.arrays(np.float64, r, elements=rng_elems)),
-        spectra=draw(hnp.arrays(dtype, (r, n), elements=st.floats(-1e6, 1e6, width=width))),
+        spectra=draw(hnp.arrays(dtype, (r, n), elements=values)),
         has_spectrum=draw(hnp.arrays(np.bool_, r)),
         axis=axis,
         integration_time_s=draw(st.floats(1e-6, 100.0)),
@@ -593,3 +595,34 @@ def test_probe_scan_detector_temperatures_round_trip_and_older_scans_have_none()
         _scan(temperature_c=[1.0])
     with pytest.raises(ValueError, match="temperature_c: expected finite values or NaN"):
         _scan(temperature_c=[1.0, np.inf])
+
+
+def test_integer_counts_go_byte_planar_and_come_back_exactly():
+    counts = np.array([[0, 1, 255, 256, 65535], [7, 300, 4096, 2, 9]], dtype=np.float32)
+    packed = m.integer_counts(counts)
+    assert packed.dtype == np.uint16 and np.array_equal(packed, counts)
+    # Not lossless as uint16: left as they are.
+    for bad in (counts + 0.5, counts - 1, counts * 2, np.where(counts > 0, counts, np.nan)):
+        assert m.integer_counts(bad).dtype == np.float32
+    scan = m.ProbeScan(stamps_ns=[1, 2], bearings=[0.0, 1.0], ranges=[1.0, np.nan],
+                       spectra=packed, has_spectrum=[True, False],
+                       axis=SpectralAxis.linear(200.0, 300.0, 5), integration_time_s=0.1,
+                       laser_power_mw=1.0)  # fmt: skip
+    wire = msgpack.unpackb(codec.encode(scan))["body"]["spectra"]
+    assert wire["dtype"] == "<u2" and wire["layout"] == "byteplanes"
+    assert wire["data"][:10] == bytes([0, 1, 255, 0, 255, 7, 44, 0, 2, 9])  # the low bytes first
+    back = codec.decode_as(m.ProbeScan, codec.encode(scan))
+    assert back.spectra.dtype == np.uint16 and np.array_equal(back.spectra, counts)
+
+
+def test_a_byte_planar_array_with_a_bad_layout_or_size_is_refused():
+    scan = m.ProbeScan(stamps_ns=[1], bearings=[0.0], ranges=[1.0],
+                       spectra=np.array([[1, 2, 3]], np.uint16), has_spectrum=[True],
+                       axis=SpectralAxis.linear(200.0, 300.0, 3), integration_time_s=0.1,
+                       laser_power_mw=1.0)  # fmt: skip
+    wire = msgpack.unpackb(codec.encode(scan))
+    for change, match in (({"layout": "zigzag"}, "layout.*zigzag"), ({"data": b"\x00" * 5}, "bytes"),
+                          ({"dtype": "<f4"}, "dtype")):  # fmt: skip
+        bad = {**wire, "body": {**wire["body"], "spectra": {**wire["body"]["spectra"], **change}}}
+        with pytest.raises(CodecError, match=match):
+            codec.decode_as(m.ProbeScan, msgpack.packb(bad, use_bin_type=True))

@@ -11,6 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 
 from raspectloc_common import codec, keys
@@ -20,7 +21,7 @@ from raspectloc_common.recording import SkippedMessages, iter_messages, iter_raw
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "recordings"
 ALL = sorted(FIXTURES.glob("*.mcap"))
 FIXTURE_0_2 = FIXTURES / "0.2-dev-every-type.mcap"
-FIXTURE_MAP = FIXTURES / "0.2-dev-map-service.mcap"  # MapRequest / MapReply, added after it
+FIXTURE_ADDED = FIXTURES / "0.2-dev-additions.mcap"  # what was added after it
 
 # What make_fixture_0_2.py wrote (it prints these counts; README.md lists them too).
 COUNTS_0_2 = {
@@ -46,7 +47,7 @@ ADDED_SINCE_0_1 = {
 
 def test_the_fixtures_are_there():
     assert FIXTURES / "0.1.0-hotel-probe36.mcap" in ALL and FIXTURE_0_2 in ALL
-    assert FIXTURE_MAP in ALL
+    assert FIXTURE_ADDED in ALL
 
 
 def test_every_message_type_is_pinned_by_a_fixture():
@@ -55,21 +56,26 @@ def test_every_message_type_is_pinned_by_a_fixture():
     assert seen == set(m.MESSAGE_TYPES.values())
 
 
-def test_the_map_fixture_carries_a_map_that_loads_and_its_reply():
+def test_the_additions_fixture_carries_a_map_its_reply_and_integer_counts():
     from raspectloc_common.map_archive import attached_map_archive, load_map_archive
     from raspectloc_common.material_map import MaterialMap
 
-    archive = attached_map_archive(FIXTURE_MAP)
-    loaded = load_map_archive(archive, str(FIXTURE_MAP))
+    archive = attached_map_archive(FIXTURE_ADDED)
+    loaded = load_map_archive(archive, str(FIXTURE_ADDED))
     hotel = MaterialMap.load(FIXTURES.parents[2] / "maps" / "hotel")
     assert loaded.spectrum_names == hotel.spectrum_names
     assert (loaded.material_id == hotel.material_id).all()
-    decoded = list(iter_messages(FIXTURE_MAP))
+    decoded = list(iter_messages(FIXTURE_ADDED))
     assert [(d.topic, type(d.message).TYPE_NAME) for d in decoded] == [
         ("srv/map/get", "MapRequest"), ("srv/map/get/reply", "MapReply"),
         ("srv/map/get", "MapRequest"), ("srv/map/get/reply", "ErrorReply"),
+        ("probe/scan", "ProbeScan"),
     ]  # fmt: skip
     assert decoded[1].message.archive == archive
+    scan = decoded[4].message
+    assert scan.spectra.dtype == np.uint16 and scan.spectra.max() == 65535
+    wire = msgpack.unpackb(list(iter_raw(FIXTURE_ADDED))[4].data)["body"]["spectra"]
+    assert (wire["dtype"], wire["layout"]) == ("<u2", "byteplanes")
 
 
 @pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
