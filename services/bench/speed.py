@@ -39,10 +39,11 @@ from services.bench.report import (
 
 FUNCTIONS = ("sam", "kl", "wasserstein", "modl2", "slk")
 NAMES = {"sam": "SAM", "kl": "KL", "wasserstein": "Wasserstein", "modl2": "Mod.L2",
-         "slk": "SLK", "amcl": "AMCL (range only)"}  # fmt: skip
+         "slk": "SLK", "amcl": "AMCL (range only)",
+         "field": "`field` preset (its own filter)"}  # fmt: skip
 # The paper's processing times for tour 0 [s], on the authors' machine (dataset README).
 PAPER_S = {"amcl": 24, "sam": 90, "kl": 110, "slk": 150, "modl2": 230, "wasserstein": 1570}
-BEARING_PRESETS = {361: "paper", 36: "probe36"}
+BEARING_PRESETS = {361: "paper", 36: "probe36", 20: "field"}
 SKIPPED_UPDATES = 5  # annealing of the first update and the panorama cache filling
 REPO = Path(__file__).resolve().parents[2]
 OPTIONS = ("dataset", "functions", "repeats", "particles", "duration_s", "latency_particles",
@@ -58,7 +59,13 @@ def peak_rss_mb() -> float:
 def _overrides(name: str) -> tuple[dict[str, Any], bool]:
     if name == "amcl":
         return {"eps_range": 1.0, "eps_material": 0.0}, True
+    if name == "field":  # the realistic preset with its own filter settings, unchanged
+        return {}, False
     return {"function": name}, False
+
+
+def _preset_of(name: str) -> str:
+    return "field" if name == "field" else "paper"
 
 
 def tour_runs(grid_map: Any, truth: Any, names: list[str], repeats: int, particles: int) -> list:
@@ -68,20 +75,22 @@ def tour_runs(grid_map: Any, truth: Any, names: list[str], repeats: int, particl
     from raspectloc_common.sim.scenario import Scenario
     from raspectloc_common.spectra import PreprocessingParams
 
-    preset = load_preset("paper")
-    scenarios = {r: Scenario.build(grid_map, truth, preset, 0, with_ranges=r) for r in (False, True)
-                 if any(_overrides(n)[1] == r for n in names)}  # fmt: skip
+    presets = {p: load_preset(p) for p in {_preset_of(n) for n in names}}
+    scenarios = {(p, r): Scenario.build(grid_map, truth, presets[p], 0, with_ranges=r)
+                 for p, r in {(_preset_of(n), _overrides(n)[1]) for n in names}}  # fmt: skip
     short = truth.between(truth.stamps[0], truth.stamps[0] + min(20.0, truth.duration))
     rows = []
     for name in names:
         over, ranges = _overrides(name)
+        preset = presets[_preset_of(name)]
         # Warm-up: numba compiles its kernels (cached on disk afterwards) outside the timings.
         warm = Scenario.build(grid_map, short, preset, 0, with_ranges=ranges)
         run_scenario(warm, filter_params_for(preset, particles=100, **over),
                      PreprocessingParams(), InitialPose())  # fmt: skip
         runs = []
         for _ in range(repeats):
-            result = run_scenario(scenarios[ranges], filter_params_for(preset, particles=particles, **over),
+            result = run_scenario(scenarios[preset.name, ranges],
+                                  filter_params_for(preset, particles=particles, **over),
                                   PreprocessingParams(), InitialPose())  # fmt: skip
             runs.append(result.report)
         walls = [r["timing"]["filter_wall_s"] for r in runs]
@@ -169,15 +178,18 @@ def distributed_run(particles: int, work: Path, speed: float) -> dict[str, Any]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", type=Path, required=True, help="CVSSP BA00 dataset folder")
-    parser.add_argument("--functions", nargs="+", choices=[*FUNCTIONS, "amcl"],
-                        default=[*FUNCTIONS, "amcl"], help="tour-0 runs (amcl: range only)")  # fmt: skip
+    parser.add_argument("--functions", nargs="+", choices=[*FUNCTIONS, "amcl", "field"],
+                        default=[*FUNCTIONS, "amcl", "field"],
+                        help="tour-0 runs (amcl: range only; field: the `field` preset with its "
+                        "own filter: rotating 20-reading probe, instrument spectra)")  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="runs per function (median)")
     parser.add_argument("--particles", type=int, default=1000, help="particles of the tour runs")
     parser.add_argument("--duration-s", type=float, default=None,
                         help="cut tour 0 to its first N seconds (for quick checks)")  # fmt: skip
     parser.add_argument("--latency-particles", type=int, nargs="+", default=[1000, 10000, 100000])
     parser.add_argument("--latency-bearings", type=int, nargs="+", choices=sorted(BEARING_PRESETS),
-                        default=[361, 36])  # fmt: skip
+                        default=[361, 36, 20],
+                        help="per-update rows: 361 (paper), 36 (probe36), 20 (field)")  # fmt: skip
     parser.add_argument("--latency-scans", type=int, default=40,
                         help=f"scans timed per latency row (the first {SKIPPED_UPDATES} not counted)")  # fmt: skip
     parser.add_argument("--distributed-particles", type=int, nargs="+", default=[1000, 10000])
@@ -259,7 +271,10 @@ def sections(rows: list[dict], args: Any, elapsed: float, raw: Path, pngs: list[
     out = [("Setup", [
         f"- tour 0 of `{args.dataset}`{cut}: {real:.1f} s of data; `paper` preset (361 bearings, "
         f"12 m), {args.particles} particles, seed 0, coarse start sigma 2 m / 2 m / 2 rad; "
-        f"{args.repeats} runs per function in this process, one after another, median reported",
+        f"{args.repeats} runs per function in this process, one after another, median reported; "
+        "the `field` row: the `field` preset instead (rotating 20-reading probe at <= 3 m, "
+        "instrument spectra, wheel odometry, its own filter settings: readings buffer, gating); "
+        "world = map for every row (SIMULATED)",
         "- filter wall time: the localiser's own work (motion, preprocessing + spectral matching, "
         "sensor model, weighting, resampling); the probe simulation is timed apart and excluded; numba "
         "kernels compiled in an untimed warm-up run first",
@@ -272,7 +287,7 @@ def sections(rows: list[dict], args: Any, elapsed: float, raw: Path, pngs: list[
     body = [[NAMES[r["name"]], f"{r['wall_s']:.2f} (" + ", ".join(f"{w:.2f}" for w in r["walls_s"]) + ")",
              f"{r['real_time_s'] / r['wall_s']:.0f}x", f"{r['preprocess_match_s']:.2f}",
              f"{r['wall_s'] - r['preprocess_match_s']:.2f}", r["updates"], f"{r['ate_rmse_m']:.4f}",
-             f"{r['peak_rss_mb']:.0f}", PAPER_S[r["name"]]] for r in tours]  # fmt: skip
+             f"{r['peak_rss_mb']:.0f}", PAPER_S.get(r["name"], "n/a")] for r in tours]  # fmt: skip
     out.append(("Tour 0: the filter alone", [*markdown_table(
         ["configuration", "filter wall [s] (runs)", "x real time", "preprocessing + matching [s]",
          "rest [s]", "updates", "ATE RMSE [m]", "peak RSS after [MB]", "paper [s]"], body), "",
