@@ -18,24 +18,10 @@ from raspectloc_common.bus import BusConfig, QueryError
 from raspectloc_common.errors import ConfigError, MapError
 from raspectloc_common.map_archive import attached_map_archive, load_map_archive
 from raspectloc_common.material_map import MaterialMap
-from raspectloc_common.recording import RecordingWriter, iter_raw
 from services.localiser.params import LocaliserConfig, LocaliserParams
 from services.localiser.service import load_map
-from services.recorder.service import RecorderParams, attachments_for
+from tests.services.attached_map import FIXTURE, HOTEL, recording_with_map
 from tests.services.recorder.helpers import client, start, stop, wait_for
-
-REPO = Path(__file__).resolve().parents[3]
-FIXTURE = REPO / "tests" / "fixtures" / "recordings" / "0.1.0-hotel-probe36.mcap"
-HOTEL = REPO / "maps" / "hotel"
-
-
-def with_map(tmp_path: Path) -> Path:
-    """The 0.1.0 fixture rewritten with the hotel map attached, as the recorder attaches it."""
-    out = tmp_path / "with_map.mcap"
-    with RecordingWriter(out, attachments=attachments_for(RecorderParams(map=str(HOTEL)))) as w:
-        for r in iter_raw(FIXTURE):
-            w.write(r.topic, r.encoding, r.data, r.log_time_ns, r.publish_time_ns)
-    return out
 
 
 def same_map(a: MaterialMap, b: MaterialMap) -> None:
@@ -82,7 +68,7 @@ def test_an_archive_without_a_map_or_escaping_its_folder_is_refused(tmp_path):
 
 def test_replay_serves_the_attached_map_byte_for_byte(net, tmp_path):
     endpoint, root, _ = net
-    recording = with_map(tmp_path)
+    recording = recording_with_map(tmp_path)
     proc = serve(net, recording)
     try:
         with client(endpoint, root) as bus:
@@ -110,7 +96,7 @@ def _config(endpoint: str, root: str, timeout_s: float) -> LocaliserConfig:
 
 def test_a_localiser_with_map_source_service_loads_the_served_map(net, tmp_path):
     endpoint, root, _ = net
-    recording = with_map(tmp_path)
+    recording = recording_with_map(tmp_path)
     proc = serve(net, recording)
     try:
         grid_map, origin = load_map(_config(endpoint, root, 10.0))
@@ -138,7 +124,7 @@ def test_a_localiser_runs_on_a_replay_with_no_map_folder(net, tmp_path):
     """The user's path: replay a recording with its map served, a localiser with no map of
     its own localises on it."""
     endpoint, root, _ = net
-    recording = with_map(tmp_path)
+    recording = recording_with_map(tmp_path)
     replay = serve(net, recording, "--rate", "2")
     config = tmp_path / "loc.yaml"
     body = {"map_source": "service", "preset": "probe36", "lockstep": True,

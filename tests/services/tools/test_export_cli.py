@@ -11,6 +11,7 @@ import pytest
 
 from raspectloc_common.trajectory import read_tum
 from services.cli import main
+from tests.services.attached_map import recording_with_map
 
 REPO = Path(__file__).resolve().parents[3]
 FIXTURE = REPO / "tests" / "fixtures" / "recordings" / "0.1.0-hotel-probe36.mcap"
@@ -126,20 +127,8 @@ def test_a_damaged_recording_exports_with_exit_1(tmp_path, capsys):
     assert (tmp_path / "b" / "metadata.yaml").is_file()
 
 
-def _with_attached_map(tmp_path: Path) -> Path:
-    """The 0.1.0 fixture rewritten with the hotel map attached as the recorder attaches it."""
-    from raspectloc_common.recording import RecordingWriter, iter_raw
-    from services.recorder.service import RecorderParams, attachments_for
-
-    out = tmp_path / "with_map.mcap"
-    with RecordingWriter(out, attachments=attachments_for(RecorderParams(map=str(HOTEL)))) as w:
-        for m in iter_raw(FIXTURE):
-            w.write(m.topic, m.encoding, m.data, m.log_time_ns, m.publish_time_ns)
-    return out
-
-
 def test_localise_over_a_recording_uses_its_attached_map_without_map(tmp_path, capsys):
-    recording = _with_attached_map(tmp_path)
+    recording = recording_with_map(tmp_path)
     assert main(_localise(recording, tmp_path / "given.tum")) == 0
     given = capsys.readouterr().out
     args = _localise(recording, tmp_path / "attached.tum", "--report", str(tmp_path / "r.json"))
