@@ -71,7 +71,7 @@ from fleet import (  # noqa: E402  (a sibling benchmark: the same probes of a ru
 from raspectloc_common import keys  # noqa: E402
 from raspectloc_common.bus import BusConfig, open_session  # noqa: E402
 from raspectloc_common.messages import Diagnostics, PoseEstimate  # noqa: E402
-from services.bench.report import Report, markdown_table  # noqa: E402
+from services.bench.report import Report, markdown_table, source_commit  # noqa: E402
 from services.supervisor.local import free_port  # noqa: E402
 
 LEG_TIME_MARGIN = 1.25  # routes are sized from the straight legs; turns take the rest
@@ -347,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                f"--sample-s {args.sample_s:g} --warmup-s {args.warmup_s:g}"
                + (" --viewer" if args.viewer else ""))  # fmt: skip
     head = git_head()
+    source_commit()  # the report's environment names the code that ran, not the later checkout
     args.report.parent.mkdir(parents=True, exist_ok=True)
     if args.keep is not None:
         args.keep.mkdir(parents=True, exist_ok=True)
