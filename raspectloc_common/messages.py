@@ -724,8 +724,9 @@ class ReplayControlReply(Message):
         _set(self, "position_ns", _int("position_ns", self.position_ns))
 
 
-MAP_MAX_ARCHIVE_BYTES = 48 * MiB
-"""Largest map archive a MapReply carries (the CVSSP floor's is about 2 MB)."""
+MAP_MAX_ARCHIVE_BYTES = 32 * MiB - 64 * KiB
+"""Largest map archive a MapReply carries, so that the reply stays within the 32 MiB every
+message type keeps to (the CVSSP floor's archive is 0.75 MB)."""
 
 
 @_message(version=1, max_bytes=64 * KiB)

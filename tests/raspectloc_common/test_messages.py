@@ -29,7 +29,7 @@ def scan(**overrides):
 
 
 def test_registry_and_encoding_strings():
-    assert len(m.MESSAGE_TYPES) == 18
+    assert len(m.MESSAGE_TYPES) == 20  # 0.1.0's 17, LidarScan, MapRequest and MapReply
     for name, cls in m.MESSAGE_TYPES.items():
         assert cls.TYPE_NAME == name
         assert cls.VERSION == 1
