@@ -74,6 +74,14 @@ class RobotProbe:
         self.truth: list[tuple[int, float, float]] = []
         self.diag: dict[str, Any] | None = None
 
+    def subscribe(self, bus: Any) -> None:
+        """Subscribe this robot's scans (raw), update poses, diagnostics and truth on ``bus``."""
+        r = self.robot
+        bus.subscribe_raw(f"{r}/{keys.PROBE_SCAN}", self.on_scan)
+        bus.subscribe(f"{r}/{keys.LOC_POSE}", PoseEstimate, self.on_pose)
+        bus.subscribe(f"{r}/{keys.LOC_DIAGNOSTICS}", Diagnostics, self.on_diag)
+        bus.subscribe(f"{r}/{keys.SIM_TRUTH}", keys.DATA_TYPES[keys.SIM_TRUTH], self.on_truth)
+
     def on_scan(self, sample: Any) -> None:
         now = time.monotonic_ns()
         stamp = msgpack.unpackb(sample.payload)["header"]["stamp_ns"]
@@ -178,12 +186,8 @@ def run_fleet(n: int, args: argparse.Namespace, work: Path) -> dict[str, Any]:
         wait_port(port, 30.0)
         bus_cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",), root="rsl")
         with open_session(bus_cfg) as bus:
-            for r, probe in robots.items():
-                bus.subscribe_raw(f"{r}/{keys.PROBE_SCAN}", probe.on_scan)
-                bus.subscribe(f"{r}/{keys.LOC_POSE}", PoseEstimate, probe.on_pose)
-                bus.subscribe(f"{r}/{keys.LOC_DIAGNOSTICS}", Diagnostics, probe.on_diag)
-                bus.subscribe(f"{r}/{keys.SIM_TRUTH}", keys.DATA_TYPES[keys.SIM_TRUTH],
-                              probe.on_truth)  # fmt: skip
+            for probe in robots.values():
+                probe.subscribe(bus)
             t_start = time.monotonic()
             try:
                 _wait(lambda: all(p.updates for p in robots.values()), READY_TIMEOUT_S,

@@ -68,9 +68,7 @@ from fleet import (  # noqa: E402  (a sibling benchmark: the same probes of a ru
     wait_port,
 )
 
-from raspectloc_common import keys  # noqa: E402
 from raspectloc_common.bus import BusConfig, open_session  # noqa: E402
-from raspectloc_common.messages import Diagnostics, PoseEstimate  # noqa: E402
 from services.bench.report import Report, markdown_table, source_commit  # noqa: E402
 from services.supervisor.local import free_port  # noqa: E402
 
@@ -224,11 +222,7 @@ def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
         wait_port(port, 30.0)
         bus_cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",), root="rsl")
         with open_session(bus_cfg) as bus:
-            bus.subscribe_raw(f"{robot}/{keys.PROBE_SCAN}", probe.on_scan)
-            bus.subscribe(f"{robot}/{keys.LOC_POSE}", PoseEstimate, probe.on_pose)
-            bus.subscribe(f"{robot}/{keys.LOC_DIAGNOSTICS}", Diagnostics, probe.on_diag)
-            bus.subscribe(f"{robot}/{keys.SIM_TRUTH}", keys.DATA_TYPES[keys.SIM_TRUTH],
-                          probe.on_truth)  # fmt: skip
+            probe.subscribe(bus)
             t_run0 = time.monotonic()
             previous = sample(sup.pid, probe, recording, t_run0, None)
             while time.monotonic() - t_run0 < args.duration_s:
