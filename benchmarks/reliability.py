@@ -10,9 +10,8 @@ then renders one section per test plus the outcome of each test (passed, failed,
 
 Takes about as long as the reliability tests (a few minutes on the 2-core machine).
 
-``--soak REPORT.md`` adds the slopes of a soak run (benchmarks/soak.py: an hour is a benchmark,
-not a test) from that report's raw samples (REPORT.jsonl beside it), recomputed here with the
-soak script's own fit so both reports agree.
+``--soak REPORT.md`` adds the slopes table of a soak run's report (benchmarks/soak.py: an hour
+is a benchmark, not a test).
 """
 
 from __future__ import annotations
@@ -40,8 +39,8 @@ def main() -> int:
     parser.add_argument("--soak", type=Path, default=None,
                         help="a benchmarks/soak.py report whose slopes to include")  # fmt: skip
     args = parser.parse_args()
-    if args.soak is not None and not args.soak.with_suffix(".jsonl").is_file():
-        parser.error(f"--soak: {args.soak.with_suffix('.jsonl')} (the raw samples) not found")
+    if args.soak is not None and not args.soak.is_file():
+        parser.error(f"--soak: {args.soak} not found")
     report_path = args.report or (
         REPO / "benchmarks" / "reports" / f"{time.strftime('%Y-%m-%d')}-reliability.md"
     )
@@ -123,22 +122,16 @@ def render(command: str, outcomes: dict, figures: list[dict], elapsed: float) ->
 
 
 def soak_section(path: Path) -> list[str]:
-    """The slopes of a soak run (its raw samples), with the report they come from."""
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    from soak import SLOPE_QUANTITIES, slope_rows
-
-    rows = [json.loads(ln) for ln in path.with_suffix(".jsonl").read_text().splitlines() if ln]
-    head = path.read_text(encoding="utf-8").splitlines()
-    warmup = next((float(w.split("--warmup-s ")[1].split()[0]) for w in head
-                   if "--warmup-s " in w), 300.0)  # fmt: skip
-    span = rows[-1]["t_s"] if rows else 0.0
-    return [
-        f"- from `{path.name}` ({len(rows)} samples over {span / 60:.0f} min; slopes after "
-        f"{warmup:g} s; world = map, SIMULATED): what grows over an hour of deploy/sim.yaml",
-        "",
-        *markdown_table(["quantity", "unit", "median", "min", "max", "slope [unit / h]",
-                         "samples"], slope_rows(rows, warmup, SLOPE_QUANTITIES)),
-    ]  # fmt: skip
+    """A soak run's slopes: its report's own table, with where it comes from."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    try:
+        first = lines.index("## Slopes (after the warm-up)") + 1
+    except ValueError:
+        raise SystemExit(f"--soak: {path} has no 'Slopes (after the warm-up)' section") from None
+    last = next((i for i in range(first, len(lines)) if lines[i].startswith("## ")), len(lines))
+    command = next((ln.strip() for ln in lines if "benchmarks/soak.py" in ln and "--" in ln), "")
+    return [f"- from `{path.name}` (world = map, SIMULATED; `{command}`): what grows over the "
+            "soak run", *lines[first:last]]
 
 
 if __name__ == "__main__":

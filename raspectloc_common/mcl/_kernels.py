@@ -45,6 +45,8 @@ def use_threads(threads: int) -> int:
     return n
 
 
+QUEUED = -3
+"""Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 _SQRT2 = math.sqrt(2.0)
 _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
 
@@ -233,11 +235,12 @@ if numba is not None:
         return out
 
     @numba.njit(cache=True)
-    def cells_to_cast(slot_grid, queued, origin_x, origin_y, resolution, poses, offsets, out):
+    def cells_to_cast(slot_grid, origin_x, origin_y, resolution, poses, offsets, out):
         """Linear indices (row * W + col) into ``out`` of the free cells not cast yet (slot -1)
         under the sensor poses ``poses[i] ⊕ offsets[r]``, each once; returns how many.
 
-        ``queued`` (H, W) uint8 marks cells already listed (they stop being -1 once cast).
+        A listed cell's slot is set to ``QUEUED`` (so it is listed once); the caller casts it,
+        which gives it its row.
         """
         h, w = slot_grid.shape
         k = 0
@@ -253,8 +256,8 @@ if numba is not None:
                 row = int(math.floor((sy - origin_y) / resolution))
                 if col < 0 or row < 0 or col >= w or row >= h:
                     continue
-                if slot_grid[row, col] == -1 and queued[row, col] == 0:
-                    queued[row, col] = 1
+                if slot_grid[row, col] == -1:
+                    slot_grid[row, col] = QUEUED
                     out[k] = row * w + col
                     k += 1
         return k

@@ -44,12 +44,12 @@ class PanoramaCache:
         self.bins = int(bins)
         self.max_range = float(max_range)
         self.bin_width = 2.0 * np.pi / self.bins
-        # -1: free, not cast yet; -2: occupied or unknown, never cast.
+        # -1: free, not cast yet; -2: occupied or unknown, never cast; (-3: being cast, see
+        # _kernels.cells_to_cast).
         self._slot = np.where(grid_map.free, -1, -2).astype(np.int32)
         self._ranges_mm = np.empty((0, self.bins), dtype=np.uint16)
         self._material = np.empty((0, self.bins), dtype=np.int8)
         self._filled = 0
-        self._queued: np.ndarray | None = None  # cells listed by sum_offsets (compiled path)
         self.rays_cast = 0
 
     @property
@@ -115,18 +115,20 @@ class PanoramaCache:
         grid = self.map
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         offsets = np.ascontiguousarray(offsets, dtype=np.float64)
-        if self._queued is None:
-            self._queued = np.zeros(self._slot.shape, dtype=np.uint8)
         ox, oy, res = float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution)
         # First the cells the readings reach that have no panorama yet (a cheap pass: no
         # panorama or table reads), then the sums. Summing first and redoing the particles
         # that met a new cell was slower: a converged cloud entering new ground meets new
         # cells with nearly every particle (measured at 100,000 particles x 36 readings).
         found = np.empty(min(self._slot.size, poses.shape[0] * offsets.shape[0]), dtype=np.int64)
-        k = _kernels.cells_to_cast(self._slot, self._queued, ox, oy, res, poses, offsets, found)
+        k = _kernels.cells_to_cast(self._slot, ox, oy, res, poses, offsets, found)
         if k:
             linear = found[:k]
-            self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
+            try:
+                self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
+            except BaseException:  # never leave a cell marked as being cast
+                self._slot.flat[linear] = -1
+                raise
         return _kernels.sum_panorama_offsets(
             self._material, self._slot, ox, oy, res, poses, offsets,
             np.ascontiguousarray(bearings, dtype=np.float64), self.bin_width,

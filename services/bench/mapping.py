@@ -43,11 +43,8 @@ from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
     RunFiles,
-    command_from_args,
-    default_report_path,
     markdown_table,
     median_spread,
-    source_commit,
 )
 
 MAPPING_TOUR = 1
@@ -341,13 +338,9 @@ def run(args: argparse.Namespace) -> int:
     from services.bench._mapping_report import sections
 
     _check(args)
-    source_commit()  # pin the code this run measures
-    report_path = Path(args.report or default_report_path("mapping"))
-    args.report = report_path
-    command = command_from_args(["bench", "mapping"], args, OPTIONS)
+    files, command = RunFiles.for_run(args, "mapping", OPTIONS)
+    report_path, raw = files.report, files.raw
     start = time.perf_counter()
-    files = RunFiles.start(report_path)
-    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-mapping-") as tmp:
         folders, imported = prepare_folders(Path(args.dataset), Path(tmp),
                                             "Gazebo world" in args.worlds)  # fmt: skip

@@ -48,11 +48,8 @@ from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
     RunFiles,
-    command_from_args,
-    default_report_path,
     markdown_table,
     median_spread,
-    source_commit,
 )
 from services.bench.world import check_run_arguments
 
@@ -371,13 +368,9 @@ def execute(jobs: list[Any], workers: int, partial: Path) -> list[dict[str, Any]
 
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
-    source_commit()  # pin the code this run measures
-    report_path = Path(args.report or default_report_path("realism"))
-    args.report = report_path
-    command = command_from_args(["bench", "realism"], args, OPTIONS)
+    files, command = RunFiles.for_run(args, "realism", OPTIONS)
+    report_path, raw = files.report, files.raw
     start = time.perf_counter()
-    files = RunFiles.start(report_path)
-    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-realism-") as tmp:
         folders, world_lines = prepare_folders(Path(args.dataset), Path(tmp), list(args.settings))
         if args.global_seeds and "gazebo" not in folders:

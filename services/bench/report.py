@@ -159,6 +159,15 @@ class RunFiles:
         files.partial.unlink(missing_ok=True)
         return files
 
+    @classmethod
+    def for_run(cls, args: Any, topic: str, options: Sequence[str]) -> tuple[RunFiles, str]:
+        """The outputs of ``raspectloc bench <topic>`` and the command that regenerates them:
+        pins the code measured (``source_commit``), sets ``args.report`` to its default when
+        not given (``default_report_path(topic)``), then ``start``."""
+        source_commit()
+        args.report = Path(args.report or default_report_path(topic))
+        return cls.start(args.report), command_from_args(["bench", topic], args, options)
+
     def finish(self, rows: Iterable[object], default: Any = None) -> None:
         """Write every row to ``raw`` (``default`` as for json.dumps) and drop ``partial``."""
         self.raw.write_text("".join(json.dumps(r, default=default) + "\n" for r in rows),

@@ -41,11 +41,8 @@ from services.bench._pool import run_jobs
 from services.bench.report import (
     Report,
     RunFiles,
-    command_from_args,
-    default_report_path,
     markdown_table,
     median_spread,
-    source_commit,
 )
 
 TOURS = (0, 1, 2)
@@ -321,13 +318,9 @@ def plan_jobs(args: argparse.Namespace, folders: tuple[tuple[str, str], ...]) ->
 
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
-    source_commit()  # pin the code this run measures
-    report_path = Path(args.report or default_report_path("world"))
-    args.report = report_path
-    command = command_from_args(["bench", "world"], args, OPTIONS)
+    files, command = RunFiles.for_run(args, "world", OPTIONS)
+    report_path, raw = files.report, files.raw
     start = time.perf_counter()
-    files = RunFiles.start(report_path)
-    raw = files.raw
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-world-") as tmp:
         folders, imported = prepare_folders(Path(args.dataset), Path(tmp))
         jobs = plan_jobs(args, folders)

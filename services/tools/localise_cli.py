@@ -191,7 +191,8 @@ def _load_map(args: argparse.Namespace) -> tuple[MaterialMap, str]:
         raise ConfigError(
             "--map: required with --truth (the material map folder the filter believes)"
         )
-    from raspectloc_common.rosbag2 import MAP_ATTACHMENT, attached_map
+    from raspectloc_common.map_archive import MAP_ATTACHMENT
+    from raspectloc_common.rosbag2 import attached_map
 
     if not args.recording.is_file():
         raise ConfigError(f"--recording: no such file: {args.recording}")

@@ -107,7 +107,11 @@ BAD = {
 
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_bad_file_names_line_and_key(tmp_path: Path, case: str) -> None:
-    text, line, message = BAD[case]
+    assert_refused_at(tmp_path, *BAD[case])
+
+
+def assert_refused_at(tmp_path: Path, text: str, line: int, message: str) -> None:
+    """Loading deployment ``text`` fails with ``message`` at ``FILE:line:``."""
     path = write(tmp_path, text)
     with pytest.raises(ConfigError, match=message) as info:
         load_deployment(path)

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from raspectloc_common.errors import ConfigError
 from services.supervisor import deployment as dep_mod
 from services.supervisor.deployment import load_deployment
-from tests.services.supervisor.test_deployment import GOOD, REPO, write
+from tests.services.supervisor.test_deployment import GOOD, REPO, assert_refused_at, write
 
 
 @pytest.fixture(autouse=True)
@@ -71,11 +70,7 @@ BAD = {
 
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_bad_lifecycle_field_names_line_and_key(tmp_path: Path, case: str) -> None:
-    text, line, message = BAD[case]
-    path = write(tmp_path, text)
-    with pytest.raises(ConfigError, match=message) as info:
-        load_deployment(path)
-    assert str(info.value).startswith(f"{path}:{line}:"), str(info.value)
+    assert_refused_at(tmp_path, *BAD[case])
 
 
 STOP_ORDER = {
