@@ -168,29 +168,48 @@ def _decode_array(value: Any, where: str, allowed: tuple[str, ...], ndim: int) -
 
 
 def _encode_counts(arr: np.ndarray) -> dict[str, Any]:
-    """ProbeScan spectra: floats as any array; uint16 counts byte-planar (all low bytes, then
-    all high bytes), which the recording's chunk compression packs about a third smaller."""
+    """ProbeScan spectra: floats as any array; uint16 counts as ``delta16-byteplanes``.
+
+    Counts change little from pixel to pixel, so each row is sent as its first count and then
+    the differences to the previous pixel (modulo 2^16, zigzag-folded so that small negative
+    steps are small numbers too), all low bytes first, then all high bytes: the high bytes are
+    then nearly all zero. In a zstd chunk that is 12 % smaller than plain ``byteplanes`` (0.2's
+    first form, still read) and about 40 % smaller than the same integers as float32
+    (benchmarks/reports/2026-12-17-recording-size-delta.md). Lossless by construction.
+    """
     if arr.dtype != np.uint16:
         return _encode_array(arr, FLOATS)
-    little = np.ascontiguousarray(arr, dtype="<u2")
-    planes = little.view(np.uint8).reshape(-1, 2).T.tobytes()
-    return {"dtype": "<u2", "shape": list(little.shape), "data": planes, "layout": BYTE_PLANES}
+    counts = np.ascontiguousarray(arr, dtype="<u2")
+    steps = counts.copy()
+    if steps.ndim == 2 and steps.shape[1] > 1:
+        steps[:, 1:] -= counts[:, :-1]  # wraps modulo 2^16: uint16 arithmetic
+    signed = steps.view("<i2")
+    folded = ((signed << 1) ^ (signed >> 15)).view("<u2")  # zigzag: 0, -1, 1, -2 -> 0, 1, 2, 3
+    planes = folded.view(np.uint8).reshape(-1, 2).T.tobytes()
+    return {"dtype": "<u2", "shape": list(counts.shape), "data": planes, "layout": DELTA_PLANES}
 
 
 def _decode_counts(value: Any, where: str) -> np.ndarray:
     if not (isinstance(value, dict) and "layout" in value):
         return _decode_array(value, where, FLOATS, 2)
-    if value["layout"] != BYTE_PLANES:
-        raise _fail(f"{where}.layout", repr(BYTE_PLANES), value["layout"])
+    if value["layout"] not in (BYTE_PLANES, DELTA_PLANES):
+        raise _fail(f"{where}.layout", f"{BYTE_PLANES!r} or {DELTA_PLANES!r}", value["layout"])
     if set(value) != {"dtype", "shape", "data", "layout"}:
         raise _fail(where, "a byte-planar array map with keys dtype, shape, data, layout", value)
     plain = _decode_array({k: value[k] for k in ("dtype", "shape", "data")}, where, ("<u2",), 2)
     shape = plain.shape
     planes = np.frombuffer(value["data"], dtype=np.uint8).reshape(2, -1)
-    return np.ascontiguousarray(planes.T).view("<u2").reshape(shape)
+    words = np.ascontiguousarray(planes.T).view("<u2").reshape(shape)
+    if value["layout"] == BYTE_PLANES:
+        return words
+    steps = (words >> 1) ^ (0 - (words & 1))  # zigzag undone (uint16: 0 - 1 is 0xFFFF)
+    return np.cumsum(steps, axis=1, dtype="<u2")  # modulo 2^16, as encoded
 
 
 BYTE_PLANES = "byteplanes"
+"""uint16 counts, all low bytes then all high bytes (0.2's first integer form)."""
+DELTA_PLANES = "delta16-byteplanes"
+"""uint16 counts as per-row zigzag-folded pixel-to-pixel differences, byte-planar."""
 COUNTS: Kind = (_encode_counts, _decode_counts)
 
 

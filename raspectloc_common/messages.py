@@ -272,8 +272,9 @@ class ProbeScan(Message):
     ranges : ndarray float64, shape (R,), [m], >= 0; NaN = no range for that reading
     spectra : ndarray float32, float64 or uint16, shape (R, n), raw counts, finite. uint16
         (added in 0.2; ``integer_counts``): an instrument's integer counts as they are,
-        written byte-planar on the wire (codec), which compresses about a third better in
-        recordings than the same integers as float32; consumers convert to float.
+        written as byte-planar pixel-to-pixel differences on the wire (codec), which
+        compresses about 40 % better in recordings than the same integers as float32;
+        consumers convert to float.
     has_spectrum : ndarray bool, shape (R,); False = the reading has no spectrum (hit nothing
         or beyond the probe's range); its row of ``spectra`` is then meaningless (send zeros).
         A mask rather than NaN rows, so that any NaN in a spectrum is always a fault.

@@ -609,10 +609,29 @@ def test_integer_counts_go_byte_planar_and_come_back_exactly():
                        axis=SpectralAxis.linear(200.0, 300.0, 5), integration_time_s=0.1,
                        laser_power_mw=1.0)  # fmt: skip
     wire = msgpack.unpackb(codec.encode(scan))["body"]["spectra"]
-    assert wire["dtype"] == "<u2" and wire["layout"] == "byteplanes"
-    assert wire["data"][:10] == bytes([0, 1, 255, 0, 255, 7, 44, 0, 2, 9])  # the low bytes first
+    assert wire["dtype"] == "<u2" and wire["layout"] == "delta16-byteplanes"
+    # Row 0: 0, +1, +254, +1, +65279 = -257 (mod 2^16) zigzag-folded -> 0, 2, 508, 2, 513;
+    # row 1: 7, +293, +3796, -4094, +7 -> 14, 586, 7592, 8187, 14. Low bytes, then high.
+    folded = [0, 2, 508, 2, 513, 14, 586, 7592, 8187, 14]
+    assert wire["data"] == bytes([f & 255 for f in folded] + [f >> 8 for f in folded])
     back = codec.decode_as(m.ProbeScan, codec.encode(scan))
     assert back.spectra.dtype == np.uint16 and np.array_equal(back.spectra, counts)
+
+
+def test_both_integer_layouts_decode_exactly_at_every_edge():
+    # Plain byte planes (0.2's first form, in tests/fixtures/recordings/0.2-dev-additions.mcap)
+    # and the delta form, including the wrap-around steps 0 -> 65535 -> 0.
+    rng = np.random.default_rng(4)
+    rows = [rng.integers(0, 65536, (6, 33), dtype=np.uint16),
+            np.array([[0, 65535, 0, 65535, 1]], np.uint16), np.zeros((3, 1), np.uint16),
+            np.zeros((2, 0), np.uint16)]  # fmt: skip
+    for counts in rows:
+        wire = codec._encode_counts(counts)
+        assert wire["layout"] == "delta16-byteplanes"
+        assert np.array_equal(codec._decode_counts(wire, "spectra"), counts)
+        plain = {**wire, "layout": "byteplanes",
+                 "data": counts.astype("<u2").view(np.uint8).reshape(-1, 2).T.tobytes()}  # fmt: skip
+        assert np.array_equal(codec._decode_counts(plain, "spectra"), counts)
 
 
 def test_a_byte_planar_array_with_a_bad_layout_or_size_is_refused():

@@ -18,6 +18,7 @@ import pytest
 from raspectloc_common import codec, keys
 from raspectloc_common import messages as m
 from raspectloc_common.recording import channel_summary, iter_messages, iter_raw, read_info
+from tests.raspectloc_common.test_recording_fixtures import in_superseded_counts_form
 
 REPO = Path(__file__).resolve().parents[2]
 FIXTURE = REPO / "tests" / "fixtures" / "recordings" / "0.1.0-hotel-probe36.mcap"
@@ -225,14 +226,23 @@ def test_every_committed_fixture_reads_and_reencodes_byte_for_byte(reliability_f
         skipped = SkippedMessages()
         decoded = sum(1 for _ in iter_messages(path, skipped=skipped))
         raw = list(iter_raw(path))
-        same = sum(
-            codec.encode(codec.decode(r.data, codec.type_for_encoding(r.encoding))) == r.data
-            for r in raw
-        )
+        same = superseded = 0
+        for r in raw:
+            message = codec.decode(r.data, codec.type_for_encoding(r.encoding))
+            again = codec.encode(message)
+            if again == r.data:
+                same += 1
+            elif in_superseded_counts_form(r.data):
+                # uint16 spectra in 0.2-dev's first layout (plain byte planes) are written in
+                # the delta form now: the values must come back exactly.
+                back = codec.decode(again, type(message))
+                assert back.spectra.dtype == np.uint16, path.name
+                np.testing.assert_array_equal(back.spectra, message.spectra)
+                superseded += 1
         types = sorted({codec.type_for_encoding(r.encoding).TYPE_NAME for r in raw})
-        assert skipped.total == 0 and decoded == len(raw) == same, path.name
+        assert skipped.total == 0 and decoded == len(raw) == same + superseded, path.name
         reliability_figures[path.name] = {
             "messages": len(raw), "skipped": skipped.total, "reencoded_byte_for_byte": same,
-            "types": len(types),
+            "reencoded_in_the_current_counts_form": superseded, "types": len(types),
         }  # fmt: skip
     reliability_figures["injected"] = "recordings made by earlier versions, read by this one"

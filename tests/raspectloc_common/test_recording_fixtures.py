@@ -91,8 +91,23 @@ def test_every_message_decodes_and_reencodes_byte_for_byte(path):
     for raw, d in zip(iter_raw(path), decoded, strict=True):
         cls = codec.type_for_encoding(raw.encoding)
         assert type(d.message) is cls and d.topic == raw.topic
-        if raw.encoding == cls.ENCODING:  # still the version that wrote it: the same bytes
-            assert codec.encode(d.message) == raw.data, (raw.topic, raw.log_time_ns)
+        if raw.encoding != cls.ENCODING:
+            continue
+        again = codec.encode(d.message)
+        if in_superseded_counts_form(raw.data):
+            # uint16 spectra in 0.2-dev's first layout (plain byte planes) are written in the
+            # delta form now (codec.DELTA_PLANES): the values must come back exactly.
+            back = codec.decode(again, cls).spectra
+            assert back.dtype == np.uint16 and np.array_equal(back, d.message.spectra)
+        else:  # still the version that wrote it: the same bytes
+            assert again == raw.data, (raw.topic, raw.log_time_ns)
+
+
+def in_superseded_counts_form(payload: bytes) -> bool:
+    """Whether ``payload`` holds ProbeScan spectra in a uint16 layout the codec reads but
+    no longer writes (``byteplanes``: 0.2-dev-additions.mcap)."""
+    spectra = msgpack.unpackb(payload).get("body", {}).get("spectra")
+    return isinstance(spectra, dict) and spectra.get("layout") == codec.BYTE_PLANES
 
 
 @pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
