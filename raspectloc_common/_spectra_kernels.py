@@ -205,29 +205,78 @@ if numba is not None:
             for i in range(b.size):
                 b[i] += qt[j, i] * cj
 
+    # The default order (5: six basis rows) written out: the generic loops above make 12
+    # passes over the row per refit, these two (min with the fit, then the projection), with
+    # the six coefficients and six accumulators in registers; 2.2x faster on 361 x 512
+    # (benchmarks/reports/2026-12-17-bench-speed-night.md). The same sums, so the baselines
+    # agree with the generic loops to rounding (1e-15 relative).
+    @numba.njit(cache=True, fastmath=True)
+    def _min_with_fit6(qt: np.ndarray, c: np.ndarray, w: np.ndarray) -> None:
+        """w = min(w, qt.T @ c) for six rows."""
+        c0, c1, c2, c3, c4, c5 = c[0], c[1], c[2], c[3], c[4], c[5]
+        q0, q1, q2, q3, q4, q5 = qt[0], qt[1], qt[2], qt[3], qt[4], qt[5]
+        for i in range(w.size):
+            fit = q0[i] * c0 + q1[i] * c1 + q2[i] * c2 + q3[i] * c3 + q4[i] * c4 + q5[i] * c5
+            w[i] = min(w[i], fit)
+
+    @numba.njit(cache=True, fastmath=True)
+    def _project6(qt: np.ndarray, w: np.ndarray, c: np.ndarray) -> None:
+        """c = qt @ w for six rows, in one pass over w."""
+        q0, q1, q2, q3, q4, q5 = qt[0], qt[1], qt[2], qt[3], qt[4], qt[5]
+        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+        for i in range(w.size):
+            v = w[i]
+            a0 += q0[i] * v
+            a1 += q1[i] * v
+            a2 += q2[i] * v
+            a3 += q3[i] * v
+            a4 += q4[i] * v
+            a5 += q5[i] * v
+        c[0], c[1], c[2], c[3], c[4], c[5] = a0, a1, a2, a3, a4, a5
+
+    @numba.njit(cache=True, fastmath=True)
+    def _expand6(qt: np.ndarray, c: np.ndarray, b: np.ndarray) -> None:
+        """b = qt.T @ c for six rows, in one pass."""
+        c0, c1, c2, c3, c4, c5 = c[0], c[1], c[2], c[3], c[4], c[5]
+        q0, q1, q2, q3, q4, q5 = qt[0], qt[1], qt[2], qt[3], qt[4], qt[5]
+        for i in range(b.size):
+            b[i] = q0[i] * c0 + q1[i] * c1 + q2[i] * c2 + q3[i] * c3 + q4[i] * c4 + q5[i] * c5
+
     @numba.njit(cache=True)
     def _modpoly_row(row, b, qt, max_iter, tol, w, c, cn) -> None:
         """Modpoly baseline of row (n,) -> b (n,); w (n,), c and cn (order + 1,) scratch.
 
         pybaselines' loop: fit, then refit to min(w, fit) until |new - old| / |old| < tol or
         max_iter refits. The rows of qt are orthonormal, so that ratio of two baselines equals
-        the ratio of their coefficient vectors and the exit test costs O(order), not O(n).
+        the ratio of their coefficient vectors and the exit test costs O(order), not O(n);
+        the fit itself is needed only where w is clipped to it and for the result.
         """
+        six = qt.shape[0] == 6
         w[:] = row
-        _project(qt, w, c)
-        _expand(qt, c, b)
+        if six:
+            _project6(qt, w, c)
+        else:
+            _project(qt, w, c)
         for _ in range(max_iter):
-            for i in range(w.size):
-                w[i] = min(w[i], b[i])
-            _project(qt, w, cn)
+            if six:
+                _min_with_fit6(qt, c, w)
+                _project6(qt, w, cn)
+            else:
+                _expand(qt, c, b)
+                for i in range(w.size):
+                    w[i] = min(w[i], b[i])
+                _project(qt, w, cn)
             num, den = 0.0, 0.0
             for j in range(c.size):
                 num += (cn[j] - c[j]) ** 2
                 den += c[j] ** 2
                 c[j] = cn[j]
-            _expand(qt, c, b)
             if np.sqrt(num) / max(np.sqrt(den), _TINY) < tol:
                 break
+        if six:
+            _expand6(qt, c, b)
+        else:
+            _expand(qt, c, b)
 
     @numba.njit(cache=True)
     def modpoly_rows(y: np.ndarray, qt: np.ndarray, max_iter: int, tol: float) -> np.ndarray:
@@ -268,6 +317,25 @@ if numba is not None:
                 x[i] *= inv
         else:
             x[:] = 0.0
+
+    def signal_rows(y: np.ndarray) -> np.ndarray:
+        """Rows of y (k, n) with a positive value and no NaN or infinity -> bool (k,): the
+        numpy form, ``any(y > 0) & all(isfinite(y))``, makes two (k, n) passes and two
+        temporaries (0.2 ms for 361 x 512)."""
+        return _signal_rows(y)
+
+    @numba.njit(cache=True)
+    def _signal_rows(y: np.ndarray) -> np.ndarray:
+        k, n = y.shape
+        out = np.empty(k, dtype=np.bool_)
+        for r in range(k):
+            positive, finite = False, True
+            for i in range(n):
+                v = y[r, i]
+                positive |= v > 0
+                finite &= np.isfinite(v)
+            out[r] = positive and finite
+        return out
 
     def pipeline_rows(y, spike_args, qt, max_iter, tol, clip, norm) -> np.ndarray:
         """despike -> modpoly (skipped when qt has no rows) -> clip -> normalise, per row.

@@ -118,6 +118,7 @@ class Similarity:
             raise ValueError(f"library: expected shape (m, {axis.n}), got {np.shape(library)}")
         self.m = lib.shape[0]
         self._lib = getattr(self, f"_prepare_{name}")(lib)
+        self._compiled = self._compiled_args() if _kernels.available else None
 
     def distance(self, observed: np.ndarray, validate: bool = True) -> np.ndarray:
         """Raw distance (SAM rad, KL nats, W1 cm^-1, Mod.L2 f; SLK: raw kernel S), (k, m)."""
@@ -128,6 +129,14 @@ class Similarity:
     def likelihood(self, observed: np.ndarray, validate: bool = True) -> np.ndarray:
         """Likelihood in [0, 1] of each observation under each library spectrum, (k, m)."""
         a, was_1d = self._observed(observed, validate)
+        if self._compiled is not None:
+            blocks = min(_kernels.numba.get_num_threads(), a.shape[0])
+            code, *library_side = self._compiled
+            lik = _kernels.likelihood_rows(code, np.ascontiguousarray(a), *library_side, blocks)
+            return lik[0] if was_1d else lik
+        return self._likelihood_numpy(a)[0] if was_1d else self._likelihood_numpy(a)
+
+    def _likelihood_numpy(self, a: np.ndarray) -> np.ndarray:
         p = self.params
         if self.name == "slk":
             lik = np.clip(self._slk_cosine(a), 0.0, 1.0) ** p.slk_exponent
@@ -138,7 +147,27 @@ class Similarity:
             else:
                 k = {"kl": p.kl_k, "wasserstein": p.wasserstein_k, "modl2": p.modl2_k}[self.name]
                 lik = np.exp(-(d * d) / k)
-        return lik[0] if was_1d else lik
+        return lik
+
+    def _compiled_args(self) -> tuple:
+        """``_kernels.likelihood_rows``' arguments but the observations and the block count:
+        (function code, lib, lib_norm, dx, k, param, window)."""
+        p, none = self.params, np.zeros(0)
+        code = FUNCTIONS.index(self.name)
+        if self.name == "sam":
+            tail = (self._lib, none, none, p.sam_k, 0.0)
+        elif self.name == "kl":
+            tail = (self._lib, none, none, p.kl_k, p.kl_epsilon)
+        elif self.name == "wasserstein":
+            tail = (self._lib, none, np.asarray(self.axis.spacing, float), p.wasserstein_k, 0.0)
+        elif self.name == "modl2":
+            tail = (self._lib, none, none, p.modl2_k, p.modl2_sum)
+        else:
+            g_rows = np.ascontiguousarray(self._lib[0].T)
+            tail = (g_rows, self._lib[1], none, 1.0, p.slk_exponent)
+        lib, lib_norm, dx, k, param = tail
+        lib = np.ascontiguousarray(lib, dtype=np.float64)
+        return code, lib, lib_norm, dx, float(k), float(param), int(p.slk_window)
 
     def _observed(self, observed: np.ndarray, validate: bool) -> tuple[np.ndarray, bool]:
         if validate:

@@ -56,7 +56,7 @@ from raspectloc_common.mcl.sensors import (
 )
 from raspectloc_common.mcl.weighting import combine, combine_categorical, finish, reading_terms
 from raspectloc_common.similarity import Similarity
-from raspectloc_common.spectra import Preprocessor
+from raspectloc_common.spectra import Preprocessor, signal_rows
 
 log = logging.getLogger(__name__)
 
@@ -328,17 +328,24 @@ class MaterialMcl:
         has = np.asarray(scan.has_spectrum, dtype=bool) & evidence
         likelihood = np.zeros((stamps.size, self.similarity.m))
         if self.params.uses_material and has.any():
-            processed = self.preprocessor.apply(np.asarray(scan.counts)[has])
+            counts = np.asarray(scan.counts)
+            every = bool(has.all())  # the usual scan: no row copies on the way
+            processed = self.preprocessor.apply(counts if every else counts[has])
             # A row that is all zero carries no signal; one the preprocessor could not make
             # finite neither (denormal counts: the normalising sum underflows; the service
             # refuses those, tests/services/test_hostile.py; this keeps the weights finite).
-            usable = np.any(processed > 0, axis=1) & np.all(np.isfinite(processed), axis=1)
-            rows = np.flatnonzero(has)[usable]
-            if rows.size:
-                # The preprocessor output is finite and non-negative and the rows without
-                # signal are gone, so the similarity need not check it again.
-                likelihood[rows] = self.similarity.likelihood(processed[usable], validate=False)
-            has[np.flatnonzero(has)[~usable]] = False
+            usable = signal_rows(processed)
+            # The preprocessor output is finite and non-negative and the rows without
+            # signal are gone, so the similarity need not check it again.
+            if every and usable.all():
+                likelihood = self.similarity.likelihood(processed, validate=False)
+            else:
+                rows = np.flatnonzero(has)[usable]
+                if rows.size:
+                    likelihood[rows] = self.similarity.likelihood(
+                        processed[usable], validate=False
+                    )
+                has[np.flatnonzero(has)[~usable]] = False
             # None of the library: more likely a foreign spectrum than any library one.
             foreign = has & (likelihood.max(axis=1) < self.params.foreign_likelihood)
             evidence &= ~foreign

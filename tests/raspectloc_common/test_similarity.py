@@ -103,6 +103,31 @@ def test_numpy_fallback_matches_compiled_kernel(name, monkeypatch):
     np.testing.assert_allclose(distance(name, OBS, LIB, AXIS), fast, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.skipif(not _similarity_kernels.available, reason="numba not installed")
+@pytest.mark.parametrize("name", FUNCTIONS)
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_likelihood_matches_numpy(name, threads):
+    # The filter's path (one compiled pass per row, rows over the threads) against the numpy
+    # formulas; 37 rows so the blocks are uneven, 1-D input too.
+    import numba
+
+    p = SimilarityParams(modl2_sum=1.0, slk_exponent=1.7, slk_window=2)
+    sim = Similarity(name, LIB, AXIS, p)
+    obs = _spectra(37, 9)
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        got = sim.likelihood(obs)
+    finally:
+        numba.set_num_threads(before)
+    assert sim._compiled is not None
+    np.testing.assert_allclose(got, sim._likelihood_numpy(obs), rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(sim.likelihood(obs[4]), got[4], rtol=1e-14)
+    monkey = Similarity(name, LIB, AXIS, p)
+    monkey._compiled = None  # the numba-less path through the public method
+    np.testing.assert_allclose(monkey.likelihood(obs), got, rtol=1e-11, atol=1e-14)
+
+
 def test_likelihood_formulas():
     p = SimilarityParams(sam_k=0.3, kl_k=2.0, wasserstein_k=40.0, modl2_k=0.7, slk_exponent=2.0)
     d = {n: distance(n, OBS, LIB, AXIS, p) for n in FUNCTIONS}

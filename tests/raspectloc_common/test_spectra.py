@@ -258,6 +258,27 @@ def test_default_removes_broad_fluorescence():
     assert np.sqrt(np.mean((out3.mean(axis=0) - peaks) ** 2)) / peaks.max() > rms
 
 
+@pytest.mark.parametrize("kernels", [True, False])
+def test_signal_rows(kernels, monkeypatch):
+    from raspectloc_common import _spectra_kernels
+    from raspectloc_common.spectra import signal_rows
+
+    if kernels and not _spectra_kernels.available:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(_spectra_kernels, "available", kernels)
+    y = np.random.default_rng(3).uniform(0, 1, (7, 12))
+    y[1] = 0.0
+    y[2, 5] = np.nan
+    y[3, 0] = np.inf
+    y[4] = -1.0
+    y[5, :] = 0.0
+    y[5, 11] = 1e-300
+    y[6, 3] = -np.inf
+    expect = np.array([True, False, False, False, False, True, False])
+    np.testing.assert_array_equal(signal_rows(y), expect)
+    assert signal_rows(np.zeros((0, 12))).shape == (0,)
+
+
 def test_normalise_modes_and_zero_rows():
     y = np.array([[1.0, 3.0, 0.0], [0.0, 0.0, 0.0], [-1.0, -1.0, 0.0]])
     np.testing.assert_allclose(normalise(y, "sum")[0], [0.25, 0.75, 0.0])
