@@ -312,3 +312,66 @@ if numba is not None:
                 acc += table[r, panorama[slot, b] + 1]
             out[i] = acc
         return out
+
+    @numba.njit(cache=True)
+    def weighted_moments(poses, weights):
+        """(total weight, mean x, mean y, mean yaw, resultant length R, covariance (3, 3)) of
+        ``poses`` (N, 3) with ``weights`` (N,): estimate.weighted_estimate's mean and
+        covariance (yaw deviations wrapped about the circular mean as geometry.wrap_angle
+        wraps them) and circular_std's R, in two passes and no (N, 3) temporaries."""
+        n = poses.shape[0]
+        total = sx = sy = ss = sc = 0.0
+        for i in range(n):
+            w = weights[i]
+            total += w
+            sx += w * poses[i, 0]
+            sy += w * poses[i, 1]
+            ss += w * math.sin(poses[i, 2])
+            sc += w * math.cos(poses[i, 2])
+        mx, my = sx / total, sy / total
+        yaw = math.atan2(ss / total, sc / total)
+        r = math.hypot(sc, ss) / total
+        cov = np.zeros((3, 3))
+        two_pi = 2.0 * math.pi
+        for i in range(n):
+            w = weights[i] / total
+            dx, dy = poses[i, 0] - mx, poses[i, 1] - my
+            d = poses[i, 2] - yaw + math.pi
+            d = d - two_pi * math.floor(d / two_pi) - math.pi
+            if d >= math.pi:
+                d -= two_pi
+            cov[0, 0] += w * dx * dx
+            cov[0, 1] += w * dx * dy
+            cov[0, 2] += w * dx * d
+            cov[1, 1] += w * dy * dy
+            cov[1, 2] += w * dy * d
+            cov[2, 2] += w * d * d
+        cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
+        return total, mx, my, yaw, r, cov
+
+    @numba.njit(cache=True, inline="always")
+    def _wrap(a):
+        """geometry.wrap_angle of one angle, operation for operation (Python's float modulo,
+        which numba compiles, and numpy's are both C's fmod with the result moved to the
+        divisor's sign)."""
+        two_pi = 2.0 * math.pi
+        out = (a + math.pi) % two_pi - math.pi
+        return out - two_pi if out >= math.pi else out
+
+    @numba.njit(cache=True)
+    def apply_noisy_increment(poses, eps, rot1, trans, rot2):
+        """motion.sample's poses: each particle moved by (rot1, trans, rot2) less its noise
+        eps[i] (already scaled by the standard deviations) in its own heading frame, yaw
+        wrapped; as sample_increments + apply_increments compute it, with no (N, 3)
+        temporaries."""
+        n = poses.shape[0]
+        out = np.empty((n, 3))
+        for i in range(n):
+            r1 = _wrap(rot1 - eps[i, 0])
+            t = trans - eps[i, 1]
+            r2 = _wrap(rot2 - eps[i, 2])
+            heading = poses[i, 2] + r1
+            out[i, 0] = poses[i, 0] + t * math.cos(heading)
+            out[i, 1] = poses[i, 1] + t * math.sin(heading)
+            out[i, 2] = _wrap(heading + r2)
+        return out

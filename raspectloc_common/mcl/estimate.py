@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from raspectloc_common.geometry import compose, wrap_angle
+from raspectloc_common.mcl import _kernels
 
 
 @dataclass(frozen=True)
@@ -117,18 +118,36 @@ def weighted_estimate(poses: np.ndarray, weights: np.ndarray) -> PoseEstimate:
 
     The yaw mean is the circular mean atan2(sum w sin, sum w cos).
     """
+    return _moments(poses, weights)[0]
+
+
+def _moments(poses: np.ndarray, weights: np.ndarray) -> tuple[PoseEstimate, float]:
+    """``weighted_estimate`` and the heading's circular std (``circular_std``) of one set.
+
+    Compiled when numba is there: the numpy form's sin, cos, wrap and products over (N, 3)
+    arrays took 90 us of an update at 1000 particles and 5 ms at 100,000, and analyse_modes
+    needed the sin and cos three times.
+    """
     w = np.asarray(weights, dtype=np.float64)
     total = w.sum()
     if not np.isfinite(total) or total <= 0:
         raise ValueError(f"weights: must sum to a positive finite number, got {total}")
-    w = w / total
-    mean_xy = w @ poses[:, :2]
-    yaw = float(np.arctan2(w @ np.sin(poses[:, 2]), w @ np.cos(poses[:, 2])))
-    deviations = np.empty_like(poses, dtype=np.float64)
-    deviations[:, :2] = poses[:, :2] - mean_xy
-    deviations[:, 2] = (poses[:, 2] - yaw + np.pi) % (2 * np.pi) - np.pi
-    covariance = (deviations * w[:, None]).T @ deviations
-    return PoseEstimate(pose=np.array([mean_xy[0], mean_xy[1], yaw]), covariance=covariance)
+    if _kernels.available:
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        _, mx, my, yaw, r, cov = _kernels.weighted_moments(poses, np.ascontiguousarray(w))
+        estimate = PoseEstimate(pose=np.array([mx, my, yaw]), covariance=cov)
+    else:
+        w = w / total
+        mean_xy = w @ poses[:, :2]
+        yaw = float(np.arctan2(w @ np.sin(poses[:, 2]), w @ np.cos(poses[:, 2])))
+        deviations = np.empty_like(poses, dtype=np.float64)
+        deviations[:, :2] = poses[:, :2] - mean_xy
+        deviations[:, 2] = wrap_angle(poses[:, 2] - yaw)
+        covariance = (deviations * w[:, None]).T @ deviations
+        estimate = PoseEstimate(pose=np.array([mean_xy[0], mean_xy[1], yaw]), covariance=covariance)
+        r = math.hypot(w @ np.cos(poses[:, 2]), w @ np.sin(poses[:, 2]))
+    yaw_std = math.inf if r <= 0 else math.sqrt(max(-2.0 * math.log(min(r, 1.0)), 0.0))
+    return estimate, yaw_std
 
 
 def analyse_modes(
@@ -145,18 +164,16 @@ def analyse_modes(
     """
     p = params or ConvergenceParams()
     w = np.asarray(weights, dtype=np.float64)
-    overall = weighted_estimate(poses, w)
-    if overall.position_std < p.unimodal_std_m and (
-        circular_std(poses[:, 2], w) < p.unimodal_yaw_std_rad
-    ):
-        return _analysis(overall, np.ones(1), circular_std(poses[:, 2], w), p)
+    overall, yaw_std = _moments(poses, w)
+    if overall.position_std < p.unimodal_std_m and yaw_std < p.unimodal_yaw_std_rad:
+        return _analysis(overall, np.ones(1), yaw_std, p)
     cluster = _cluster_labels(poses, p.cluster_bin_xy_m, p.cluster_bin_yaw_rad)
     totals = np.bincount(cluster, weights=w)
     order = np.argsort(-totals, kind="stable")
     shares = totals[order][totals[order] > 0] / totals.sum()
     members = cluster == int(order[0])
-    estimate = weighted_estimate(poses[members], w[members])
-    return _analysis(estimate, shares, circular_std(poses[members, 2], w[members]), p)
+    estimate, yaw_std = _moments(poses[members], w[members])
+    return _analysis(estimate, shares, yaw_std, p)
 
 
 def _analysis(

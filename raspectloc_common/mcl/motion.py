@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from raspectloc_common.geometry import wrap_angle
+from raspectloc_common.mcl import _kernels
 
 __all__ = [
     "OdometryMotionModel",
@@ -173,6 +174,14 @@ class OdometryMotionModel:
         a = _pose_array("odom_prev", odom_prev, (3,))
         b = _pose_array("odom_now", odom_now, (3,))
         rot1, trans, rot2 = self.decompose(a, b)
+        if _kernels.available:
+            # The same draws (one standard_normal((N, 3)) call) and arithmetic as below, in one
+            # compiled pass: the numpy form's temporaries took 0.4 ms at 1000 particles.
+            std = np.sqrt(np.array(self.noise_variances(rot1, trans, rot2), dtype=np.float64))
+            eps = rng.standard_normal((p.shape[0], 3)) * std
+            return _kernels.apply_noisy_increment(
+                np.ascontiguousarray(p), eps, float(rot1), float(trans), float(rot2)
+            )
         r1, t, r2 = self.sample_increments(rot1, trans, rot2, rng, size=p.shape[0])
         return apply_increments(p, r1, t, r2)
 

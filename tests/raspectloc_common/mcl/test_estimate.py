@@ -29,3 +29,35 @@ def test_yaw_mean_is_circular_across_pi():
 def test_bad_weights_rejected():
     with pytest.raises(ValueError, match="weights"):
         weighted_estimate(np.zeros((2, 3)), np.zeros(2))
+
+
+@pytest.mark.parametrize("spread", [0.05, 3.0])
+def test_compiled_moments_match_the_numpy_form(spread, monkeypatch):
+    # Headings near +-pi and spread over the circle: the wrap, the circular mean and the
+    # circular std (scipy.stats.circstd for equal weights) of both paths.
+    import scipy.stats
+
+    from raspectloc_common.mcl import _kernels
+    from raspectloc_common.mcl.estimate import _moments, analyse_modes, circular_std
+
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(7)
+    poses = rng.normal([1.0, -2.0, np.pi - 0.02], [0.3, 0.2, spread], (801, 3))
+    w = rng.random(801)
+    fast, fast_std = _moments(poses, w)
+    assert fast_std == pytest.approx(circular_std(poses[:, 2], w), rel=1e-12)
+    assert _moments(poses, np.ones(801))[1] == pytest.approx(
+        scipy.stats.circstd(poses[:, 2]), rel=1e-10
+    )
+    modes = analyse_modes(poses, w)
+    monkeypatch.setattr(_kernels, "available", False)
+    slow, slow_std = _moments(poses, w)
+    np.testing.assert_allclose(fast.pose, slow.pose, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(fast.covariance, slow.covariance, rtol=1e-10, atol=1e-14)
+    assert fast_std == pytest.approx(slow_std, rel=1e-12)
+    again = analyse_modes(poses, w)
+    np.testing.assert_allclose(modes.estimate.pose, again.estimate.pose, rtol=1e-12)
+    np.testing.assert_allclose(modes.mode_weights, again.mode_weights, rtol=1e-12)
+    assert modes.converged == again.converged
+    assert modes.yaw_circular_std == pytest.approx(again.yaw_circular_std, rel=1e-12)

@@ -149,3 +149,20 @@ def test_apply_increments_broadcasts():
     out = apply_increments(np.zeros((4, 3)), np.zeros(4), np.arange(4.0), np.full(4, 0.5))
     np.testing.assert_allclose(out[:, 0], np.arange(4.0))
     np.testing.assert_allclose(out[:, 2], 0.5)
+
+
+def test_compiled_sample_matches_the_numpy_form(monkeypatch):
+    # Headings either side of +-pi and a turn that carries some across: the same draws and
+    # the same wrap as sample_increments + apply_increments.
+    from raspectloc_common.mcl import _kernels
+
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    model = OdometryMotionModel(OdometryMotionModelParams(alpha1=0.5, alpha3=0.3))
+    start = np.random.default_rng(3).normal([2.0, -1.0, np.pi - 0.05], [0.5, 0.5, 0.1], (2000, 3))
+    args = (start, [0.0, 0.0, 0.0], [0.4, 0.1, 0.3])
+    fast = model.sample(*args, np.random.default_rng(11))
+    monkeypatch.setattr(_kernels, "available", False)
+    slow = model.sample(*args, np.random.default_rng(11))
+    assert np.any(np.abs(fast[:, 2]) > 3.0) and np.all(fast[:, 2] < np.pi)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-14)
