@@ -190,15 +190,20 @@ if numba is not None:
         """
         h, w = field.shape
         n, r_count = poses.shape[0], ends.shape[0]
+        # In cell units: two multiplications per particle instead of two divisions per beam
+        # (the divider was a third of the kernel's time). The cell of an end point can differ
+        # from the metric form's only within rounding (1e-15 cells) of a cell edge.
+        inv = 1.0 / resolution
+        cell_ends = ends * inv
         out = np.empty(n)
         for i in numba.prange(n):
-            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            x, y, yaw = (poses[i, 0] - origin_x) * inv, (poses[i, 1] - origin_y) * inv, poses[i, 2]
             c, s = math.cos(yaw), math.sin(yaw)
             acc = 0.0
             for r in range(r_count):
-                ex, ey = ends[r, 0], ends[r, 1]
-                col = int(math.floor((x + c * ex - s * ey - origin_x) / resolution))
-                row = int(math.floor((y + s * ex + c * ey - origin_y) / resolution))
+                ex, ey = cell_ends[r, 0], cell_ends[r, 1]
+                col = int(math.floor(x + c * ex - s * ey))
+                row = int(math.floor(y + s * ex + c * ey))
                 if col < 0 or row < 0 or col >= w or row >= h:
                     acc += outside
                 else:
