@@ -363,7 +363,7 @@ if numba is not None:
         out = (a + math.pi) % two_pi - math.pi
         return out - two_pi if out >= math.pi else out
 
-    @numba.njit(cache=True)
+    @numba.njit(cache=True, parallel=True)
     def apply_noisy_increment(poses, eps, rot1, trans, rot2):
         """motion.sample's poses: each particle moved by (rot1, trans, rot2) less its noise
         eps[i] (already scaled by the standard deviations) in its own heading frame, yaw
@@ -371,7 +371,7 @@ if numba is not None:
         temporaries."""
         n = poses.shape[0]
         out = np.empty((n, 3))
-        for i in range(n):
+        for i in numba.prange(n):  # particles are independent: both cores
             r1 = _wrap(rot1 - eps[i, 0])
             t = trans - eps[i, 1]
             r2 = _wrap(rot2 - eps[i, 2])
@@ -379,4 +379,20 @@ if numba is not None:
             out[i, 0] = poses[i, 0] + t * math.cos(heading)
             out[i, 1] = poses[i, 1] + t * math.sin(heading)
             out[i, 2] = _wrap(heading + r2)
+        return out
+
+    @numba.njit(cache=True)
+    def grid_values(grid, origin_x, origin_y, resolution, xy, outside):
+        """grid[cell of xy[i]] for points xy (N, 2) [m], ``outside`` off the grid (or NaN):
+        MaterialMap.world_to_cell + in_bounds + the lookup in one pass, the cell computed as
+        world_to_cell computes it, operation for operation."""
+        h, w = grid.shape
+        out = np.empty(xy.shape[0], dtype=grid.dtype)
+        for i in range(xy.shape[0]):
+            fc = math.floor((xy[i, 0] - origin_x) / resolution)
+            fr = math.floor((xy[i, 1] - origin_y) / resolution)
+            if fc >= 0 and fr >= 0 and fc < w and fr < h:  # False for NaN
+                out[i] = grid[int(fr), int(fc)]
+            else:
+                out[i] = outside
         return out

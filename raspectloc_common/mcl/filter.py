@@ -410,8 +410,17 @@ class MaterialMcl:
                 self.lidar_range_model, geometry, p.lidar_reading_temperature
             )
         # A particle inside an obstacle or off the map cannot be the robot.
-        free = self.map.is_free_at(poses[:, :2])
+        free = self._free_at(poses)
         return np.where(free, log_lik, log_lik - 50.0)
+
+    def _free_at(self, poses: np.ndarray) -> np.ndarray:
+        """bool (N,): the particles on free cells (``MaterialMap.is_free_at``), compiled."""
+        if not _kernels.available:
+            return self.map.is_free_at(poses[:, :2])
+        grid = self.map
+        return _kernels.grid_values(grid.free, float(grid.origin[0]), float(grid.origin[1]),
+                                    float(grid.resolution), np.ascontiguousarray(poses[:, :2]),
+                                    False)  # fmt: skip
 
     def _probe_log_likelihood(
         self, poses: np.ndarray, obs: Observation, with_range: bool

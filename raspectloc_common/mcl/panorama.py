@@ -71,6 +71,19 @@ class PanoramaCache:
         """
         xy = np.asarray(xy, dtype=np.float64)
         flat = xy.reshape(-1, 2)
+        if _kernels.available:
+            # One compiled pass, no (N, 2) arrays; the cells not cast yet (few: those particles
+            # moved onto) are cast as below, then looked up again.
+            grid, flat = self.map, np.ascontiguousarray(flat)
+            args = (float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), flat)
+            slot = _kernels.grid_values(self._slot, *args, -2)
+            missing = slot == -1
+            if missing.any():
+                cells = grid.world_to_cell(flat[missing])
+                linear = np.unique(cells[:, 1] * grid.width + cells[:, 0])
+                self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
+                slot = _kernels.grid_values(self._slot, *args, -2)
+            return np.maximum(slot, -1).astype(np.int64).reshape(xy.shape[:-1])
         cells = self.map.world_to_cell(flat)
         inside = self.map.in_bounds(cells)
         slot = np.full(flat.shape[0], -1, dtype=np.int64)

@@ -95,3 +95,24 @@ def test_rotating_sums_equal_the_gathered_categories(room):
     cast = fast_cache.rays_cast
     fast_cache.sum_offsets(poses, offsets, bearings, table)
     assert fast_cache.rays_cast == cast
+
+
+@pytest.mark.skipif(not _kernels.available, reason="numba not installed")
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast")  # NaN in world_to_cell
+def test_compiled_cell_lookups_match_the_map(room, monkeypatch):
+    # Points on cell edges, off every side, NaN, inside walls: the one-pass lookup against
+    # MaterialMap.world_to_cell + in_bounds + the grid, and slots with and without it.
+    rng = np.random.default_rng(8)
+    res, (ox, oy) = room.resolution, room.origin[:2]
+    edges = np.column_stack([ox + res * rng.integers(-3, room.width + 3, 40),
+                             oy + res * rng.integers(-3, room.height + 3, 40)])  # fmt: skip
+    xy = np.vstack([rng.uniform(-1.0, 9.0, (400, 2)), edges, [[np.nan, 1.0], [1.0, np.inf]]])
+    free = _kernels.grid_values(room.free, float(ox), float(oy), float(res), xy, False)
+    np.testing.assert_array_equal(free, room.is_free_at(xy))
+    compiled = PanoramaCache(room, bins=36, max_range=12.0)
+    first = compiled.slots(xy[:-2])  # casts (the numpy path), then every cell is known
+    again = compiled.slots(xy[:-2])
+    monkeypatch.setattr(_kernels, "available", False)
+    np.testing.assert_array_equal(again, compiled.slots(xy[:-2]))
+    np.testing.assert_array_equal(first, again)
+    assert (again >= 0).sum() > 150 and (again == -1).sum() > 20
