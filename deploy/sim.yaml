@@ -29,6 +29,11 @@ services:
     config:
       initial: {mode: saved, fallback: {mode: global}}   # global at first; after a restart
       state_file: "{run_dir}/localiser-state.json"       # it resumes from the saved pose
+      filter:
+        # One thread: the simulated probe and odometry share this host's two cores, and a
+        # parallel kernel waits for its slowest thread; scan-to-pose p99 23 ms with one
+        # thread against 28-39 ms with two (benchmarks/reports/2026-12-17-bench-speed-night.md).
+        threads: 1
 
   recorder:
     kind: recorder

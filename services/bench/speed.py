@@ -154,7 +154,7 @@ def distributed_run(particles: int, work: Path, speed: float) -> dict[str, Any]:
     from services.supervisor.local import local_sim_deployment, write_deployment
 
     data, _ = local_sim_deployment(f"benchspeed{particles}", viewer=False, speed=speed)
-    data["services"]["localiser"]["config"]["filter"] = {"particles": particles}
+    data["services"]["localiser"]["config"].setdefault("filter", {})["particles"] = particles
     run_dir = work / f"p{particles}"
     run_dir.mkdir(parents=True)
     path = write_deployment(data, run_dir / "deployment.yaml")
