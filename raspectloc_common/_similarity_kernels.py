@@ -8,7 +8,8 @@ ray casting. ``available`` is False when numba is not installed; callers then us
 ``likelihood_rows`` is the filter's hot path: every function's likelihood of a scan's spectra
 in one compiled pass per row (the observation's own transform, then the m library rows, all in
 one row's scratch buffer), rows split over the threads. The numpy versions in ``similarity``
-build several (k, n) temporaries per call (0.7-2.6 ms for 361 x 512 against 8 spectra).
+build several (k, n) temporaries per call: 1.1-2.6x slower on one thread for 361 x 512
+against 8 spectra (benchmarks/reports/2026-12-17-hot-paths.md).
 """
 
 from __future__ import annotations

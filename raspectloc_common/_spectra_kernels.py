@@ -207,8 +207,8 @@ if numba is not None:
 
     # The default order (5: six basis rows) written out: the generic loops above make 12
     # passes over the row per refit, these two (min with the fit, then the projection), with
-    # the six coefficients and six accumulators in registers; 2.2x faster on 361 x 512
-    # (benchmarks/reports/2026-12-17-bench-speed-night.md). The same sums, so the baselines
+    # the six coefficients and six accumulators in registers; 1.4x faster on 361 x 512
+    # (benchmarks/reports/2026-12-17-hot-paths.md). The same sums, so the baselines
     # agree with the generic loops to rounding (1e-15 relative).
     @numba.njit(cache=True, fastmath=True)
     def _min_with_fit6(qt: np.ndarray, c: np.ndarray, w: np.ndarray) -> None:
@@ -317,25 +317,6 @@ if numba is not None:
                 x[i] *= inv
         else:
             x[:] = 0.0
-
-    def signal_rows(y: np.ndarray) -> np.ndarray:
-        """Rows of y (k, n) with a positive value and no NaN or infinity -> bool (k,): the
-        numpy form, ``any(y > 0) & all(isfinite(y))``, makes two (k, n) passes and two
-        temporaries (0.2 ms for 361 x 512)."""
-        return _signal_rows(y)
-
-    @numba.njit(cache=True)
-    def _signal_rows(y: np.ndarray) -> np.ndarray:
-        k, n = y.shape
-        out = np.empty(k, dtype=np.bool_)
-        for r in range(k):
-            positive, finite = False, True
-            for i in range(n):
-                v = y[r, i]
-                positive |= v > 0
-                finite &= np.isfinite(v)
-            out[r] = positive and finite
-        return out
 
     def pipeline_rows(y, spike_args, qt, max_iter, tol, clip, norm) -> np.ndarray:
         """despike -> modpoly (skipped when qt has no rows) -> clip -> normalise, per row.

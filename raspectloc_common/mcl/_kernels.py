@@ -46,6 +46,8 @@ def use_threads(threads: int) -> int:
 
 
 QUEUED = -3
+PARALLEL_MIN = 10_000
+"""Particle count from which a cheap per-particle kernel runs on more than one thread."""
 """Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 _SQRT2 = math.sqrt(2.0)
 _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
@@ -191,7 +193,7 @@ if numba is not None:
         h, w = field.shape
         n, r_count = poses.shape[0], ends.shape[0]
         # In cell units: two multiplications per particle instead of two divisions per beam
-        # (the divider was a third of the kernel's time). The cell of an end point can differ
+        # (division is the slowest arithmetic in the loop). The cell of an end point can differ
         # from the metric form's only within rounding (1e-15 cells) of a cell edge.
         inv = 1.0 / resolution
         cell_ends = ends * inv
@@ -363,15 +365,9 @@ if numba is not None:
         out = (a + math.pi) % two_pi - math.pi
         return out - two_pi if out >= math.pi else out
 
-    @numba.njit(cache=True, parallel=True)
-    def apply_noisy_increment(poses, eps, rot1, trans, rot2):
-        """motion.sample's poses: each particle moved by (rot1, trans, rot2) less its noise
-        eps[i] (already scaled by the standard deviations) in its own heading frame, yaw
-        wrapped; as sample_increments + apply_increments compute it, with no (N, 3)
-        temporaries."""
-        n = poses.shape[0]
-        out = np.empty((n, 3))
-        for i in numba.prange(n):  # particles are independent: both cores
+    @numba.njit(cache=True)
+    def _noisy_increment_rows(poses, eps, rot1, trans, rot2, out, lo, hi):
+        for i in range(lo, hi):
             r1 = _wrap(rot1 - eps[i, 0])
             t = trans - eps[i, 1]
             r2 = _wrap(rot2 - eps[i, 2])
@@ -379,6 +375,28 @@ if numba is not None:
             out[i, 0] = poses[i, 0] + t * math.cos(heading)
             out[i, 1] = poses[i, 1] + t * math.sin(heading)
             out[i, 2] = _wrap(heading + r2)
+
+    @numba.njit(cache=True, parallel=True)
+    def _noisy_increment_parallel(poses, eps, rot1, trans, rot2, out, blocks):
+        n = poses.shape[0]
+        for b in numba.prange(blocks):  # particles are independent: both cores
+            _noisy_increment_rows(poses, eps, rot1, trans, rot2, out, b * n // blocks,
+                                  (b + 1) * n // blocks)  # fmt: skip
+
+    def apply_noisy_increment(poses, eps, rot1, trans, rot2):
+        """motion.sample's poses: each particle moved by (rot1, trans, rot2) less its noise
+        eps[i] (already scaled by the standard deviations) in its own heading frame, yaw
+        wrapped; as sample_increments + apply_increments compute it, with no (N, 3)
+        temporaries. Below PARALLEL_MIN particles on one thread: at 1,000, starting a second
+        thread cost more than it saved (0.21 against 0.17 ms, benchmarks/hot_paths.py run
+        before this split; the report's motion rows are after it)."""
+        n = poses.shape[0]
+        out = np.empty((n, 3))
+        blocks = min(numba.get_num_threads(), max(n // PARALLEL_MIN, 1))
+        if blocks == 1:
+            _noisy_increment_rows(poses, eps, rot1, trans, rot2, out, 0, n)
+        else:
+            _noisy_increment_parallel(poses, eps, rot1, trans, rot2, out, blocks)
         return out
 
     @numba.njit(cache=True)

@@ -125,8 +125,8 @@ def _moments(poses: np.ndarray, weights: np.ndarray) -> tuple[PoseEstimate, floa
     """``weighted_estimate`` and the heading's circular std (``circular_std``) of one set.
 
     Compiled when numba is there: the numpy form's sin, cos, wrap and products over (N, 3)
-    arrays took 90 us of an update at 1000 particles and 5 ms at 100,000, and analyse_modes
-    needed the sin and cos three times.
+    arrays were 4-5x slower at 1,000 and 100,000 particles, and analyse_modes needed the sin
+    and cos three times (benchmarks/reports/2026-12-17-hot-paths.md).
     """
     w = np.asarray(weights, dtype=np.float64)
     total = w.sum()

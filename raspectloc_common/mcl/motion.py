@@ -176,7 +176,8 @@ class OdometryMotionModel:
         rot1, trans, rot2 = self.decompose(a, b)
         if _kernels.available:
             # The same draws (one standard_normal((N, 3)) call) and arithmetic as below, in one
-            # compiled pass: the numpy form's temporaries took 0.4 ms at 1000 particles.
+            # compiled pass: the numpy form's temporaries made it 1.4-1.6x slower
+            # (benchmarks/reports/2026-12-17-hot-paths.md).
             std = np.sqrt(np.array(self.noise_variances(rot1, trans, rot2), dtype=np.float64))
             eps = rng.standard_normal((p.shape[0], 3)) * std
             return _kernels.apply_noisy_increment(

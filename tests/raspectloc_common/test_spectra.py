@@ -258,14 +258,9 @@ def test_default_removes_broad_fluorescence():
     assert np.sqrt(np.mean((out3.mean(axis=0) - peaks) ** 2)) / peaks.max() > rms
 
 
-@pytest.mark.parametrize("kernels", [True, False])
-def test_signal_rows(kernels, monkeypatch):
-    from raspectloc_common import _spectra_kernels
+def test_signal_rows():
     from raspectloc_common.spectra import signal_rows
 
-    if kernels and not _spectra_kernels.available:
-        pytest.skip("numba not installed")
-    monkeypatch.setattr(_spectra_kernels, "available", kernels)
     y = np.random.default_rng(3).uniform(0, 1, (7, 12))
     y[1] = 0.0
     y[2, 5] = np.nan

@@ -166,3 +166,9 @@ def test_compiled_sample_matches_the_numpy_form(monkeypatch):
     slow = model.sample(*args, np.random.default_rng(11))
     assert np.any(np.abs(fast[:, 2]) > 3.0) and np.all(fast[:, 2] < np.pi)
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-14)
+    # The block split of the many-particle form (its threads are pinned to 1 in the tests).
+    eps = np.random.default_rng(12).normal(size=(start.shape[0], 3)) * 0.1
+    serial = _kernels.apply_noisy_increment(start, eps, 0.3, 0.2, -0.1)
+    split = np.empty_like(serial)
+    _kernels._noisy_increment_parallel(start, eps, 0.3, 0.2, -0.1, split, 3)
+    np.testing.assert_array_equal(split, serial)

@@ -1,0 +1,181 @@
+"""Benchmark: the filter's compiled hot paths against the forms they replace.
+
+Each row times one step of a filter update on real inputs: a CVSSP tour-0 scan (361 spectra x
+512 bins, `paper` preset, simulated, world = map) against the map's 8 library spectra, and
+particle sets of 1,000 and 100,000 poses about a point of the corridor, against the form that
+ran before (the report's Setup says which per step); both give the same results
+(tests/raspectloc_common: the compiled-vs-numpy tests). Per row: the minimum and the median of ``--repeats`` calls after a warm-up, on one
+thread and on numba's default (every core).
+
+Run:  .venv/bin/python benchmarks/hot_paths.py --dataset ../shared/datasets/cvssp-ba00
+          [--report benchmarks/reports/YYYY-MM-DD-hot-paths.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from raspectloc_common import _similarity_kernels, _spectra_kernels  # noqa: E402
+from raspectloc_common.mcl import _kernels  # noqa: E402
+from services.bench.report import Report, markdown_table, source_commit  # noqa: E402
+
+
+def timed(call: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """(min, median) wall time of ``call()`` [ms] over ``repeats`` calls after one warm-up."""
+    call()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * min(times), 1e3 * float(np.median(times))
+
+
+class Forms:
+    """Switch the numpy forms on (numba's kernels off) for a block, as the tests do."""
+
+    modules = (_kernels, _spectra_kernels, _similarity_kernels)
+
+    def __init__(self, compiled: bool) -> None:
+        self.compiled = compiled
+
+    def __enter__(self) -> None:
+        self.saved = [m.available for m in self.modules]
+        for m in self.modules:
+            m.available = self.compiled and m.available
+
+    def __exit__(self, *exc: object) -> None:
+        for m, value in zip(self.modules, self.saved, strict=True):
+            m.available = value
+
+
+def cases(
+    dataset: Path,
+) -> list[tuple[str, str, Callable[[], object], Callable[[], object], bool]]:
+    """(step, size, numpy form, compiled form, whether the numpy form keeps the kernels it
+    called before) per row."""
+    from raspectloc_common.cvssp import import_cvssp
+    from raspectloc_common.experiment import filter_params_for
+    from raspectloc_common.mcl.estimate import analyse_modes
+    from raspectloc_common.mcl.motion import OdometryMotionModel
+    from raspectloc_common.mcl.panorama import PanoramaCache
+    from raspectloc_common.sim.presets import load_preset
+    from raspectloc_common.sim.scenario import Scenario
+    from raspectloc_common.similarity import FUNCTIONS, Similarity
+    from raspectloc_common.spectra import PreprocessingParams, Preprocessor
+    from raspectloc_common.trajectory import read_tum
+
+    grid = import_cvssp(dataset, Path(tempfile.mkdtemp(prefix="raspectloc-hot-")) / "cvssp")
+    truth = read_tum(dataset / "groundtruth" / "tour0.tum")
+    preset = load_preset("paper")
+    scenario = Scenario.build(grid, truth.between(truth.stamps[0], truth.stamps[0] + 20.0), preset, 0)
+    counts = np.ascontiguousarray(scenario.scan(3).spectra, dtype=np.float64)
+    pre = Preprocessor(PreprocessingParams(), grid.axis)
+    processed = pre.apply(counts)
+    library = pre.apply(np.array(grid.spectra))
+    out: list = []
+    for name in FUNCTIONS:
+        sim = Similarity(name, library, grid.axis, filter_params_for(preset).similarity)
+        # Before: numpy transforms around the compiled pairwise kernels (W1, Mod.L2).
+        out.append((f"similarity likelihood: {name}", "361 x 8",
+                    lambda s=sim: s._likelihood_numpy(processed),
+                    lambda s=sim: s.likelihood(processed, validate=False), True))  # fmt: skip
+    qt = pre._baseline.qt
+    padded = np.vstack([qt, np.zeros((1, qt.shape[1]))])  # the same baseline, generic loops
+    it, tol = pre.params.baseline.iterations, pre.params.baseline.tol
+    out.append(("modpoly baseline (generic loops, qt padded to 7 rows / six-row passes)",
+                "361 x 512", lambda: _spectra_kernels.modpoly_rows(counts, padded, it, tol),
+                lambda: _spectra_kernels.modpoly_rows(counts, qt, it, tol), True))  # fmt: skip
+    rng = np.random.default_rng(0)
+    model = OdometryMotionModel()
+    for n in (1000, 100_000):
+        poses = rng.normal([20.0, 10.0, 0.3], [0.3, 0.3, 0.1], (n, 3))
+        weights = rng.uniform(0.5, 1.0, n)
+        out.append(("pose estimate (analyse_modes, one cluster)", f"{n:,}",
+                    lambda p=poses, w=weights: analyse_modes(p, w),
+                    lambda p=poses, w=weights: analyse_modes(p, w), False))  # fmt: skip
+        args = (poses, np.zeros(3), np.array([0.05, 0.01, 0.02]))
+        out.append(("motion sample", f"{n:,}",
+                    lambda a=args: model.sample(*a, np.random.default_rng(1)),
+                    lambda a=args: model.sample(*a, np.random.default_rng(1)), False))  # fmt: skip
+        params = filter_params_for(preset)
+        cache = PanoramaCache(grid, params.panorama_bins, params.max_range)
+        cache.slots(poses[:, :2])  # cast once: the rows time the lookup
+        out.append(("panorama slots (cells already cast)", f"{n:,}",
+                    lambda c=cache, p=poses: c.slots(p[:, :2]),
+                    lambda c=cache, p=poses: c.slots(p[:, :2]), False))  # fmt: skip
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    import numba
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dataset", type=Path, required=True, help="CVSSP BA00 dataset folder")
+    parser.add_argument("--repeats", type=int, default=200, help="timed calls per row")
+    parser.add_argument(
+        "--report", type=Path,
+        default=REPO / "benchmarks" / "reports" / f"{time.strftime('%Y-%m-%d')}-hot-paths.md",
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    if not _kernels.available:
+        parser.error("numba is not installed: there is no compiled form to time")
+    command = f".venv/bin/python benchmarks/hot_paths.py --dataset {args.dataset}"
+    source_commit()
+    cores = numba.config.NUMBA_NUM_THREADS
+    rows = []
+    for step, size, slow, fast, slow_keeps_kernels in cases(args.dataset):
+        row = {"step": step, "size": size}
+        for threads in sorted({1, cores}):
+            numba.set_num_threads(threads)
+            with Forms(compiled=slow_keeps_kernels):
+                row[f"numpy_{threads}"] = timed(slow, args.repeats)
+            with Forms(compiled=True):
+                row[f"compiled_{threads}"] = timed(fast, args.repeats)
+        rows.append(row)
+        print(f"hot paths: {step} {size}: numpy {row['numpy_1'][1]:.3f} ms, compiled "
+              f"{row['compiled_1'][1]:.3f} / {row[f'compiled_{cores}'][1]:.3f} ms", file=sys.stderr)  # fmt: skip
+    numba.set_num_threads(cores)
+    raw = args.report.with_suffix(".jsonl")
+    raw.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report = Report("The filter's compiled hot paths (benchmarks/hot_paths.py)", command)
+    report.add("Setup", [
+        "- inputs: scan 3 of CVSSP tour 0 (SIMULATED, world = map, `paper` preset, seed 0): "
+        "361 spectra x 512 bins, raw counts for the baseline row, preprocessed for the "
+        "similarity rows, against the map's 8 library spectra; particle sets: normal about "
+        "(20, 10, 0.3) with sigma (0.3 m, 0.3 m, 0.1 rad), weights uniform in [0.5, 1]",
+        "- before: the form that ran before this session's change. Similarity: the numpy "
+        "transforms around the compiled pairwise kernels that W1 and Mod.L2 had; estimate, "
+        "motion, slots: the numpy code that still runs without numba (the kernels' "
+        "`available` off); modpoly: the compiled generic loops with a zero basis row added "
+        "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
+        "an upper bound of their cost)",
+        f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "
+        f"numba's thread count (1, and {cores}: every core)",
+        f"- raw results: `{raw.name}`",
+    ])  # fmt: skip
+    fmt = lambda t: f"{t[0]:.3f} / {t[1]:.3f}"  # noqa: E731
+    report.add("Results", markdown_table(
+        ["step", "size", "before, 1 thread", "now, 1 thread", f"now, {cores} threads",
+         "speed-up (medians, 1 thread)"],
+        [[r["step"], r["size"], fmt(r["numpy_1"]), fmt(r["compiled_1"]),
+          fmt(r[f"compiled_{cores}"]), f"{r['numpy_1'][1] / r['compiled_1'][1]:.1f}x"]
+         for r in rows]))  # fmt: skip
+    report.add("How to reproduce", ["    " + command])
+    print(f"wrote {report.write(args.report)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
