@@ -173,9 +173,10 @@ def _encode_counts(arr: np.ndarray) -> dict[str, Any]:
     Counts change little from pixel to pixel, so each row is sent as its first count and then
     the differences to the previous pixel (modulo 2^16, zigzag-folded so that small negative
     steps are small numbers too), all low bytes first, then all high bytes: the high bytes are
-    then nearly all zero. In a zstd chunk that is 12 % smaller than plain ``byteplanes`` (0.2's
-    first form, still read) and about 40 % smaller than the same integers as float32
-    (benchmarks/reports/2026-12-17-recording-size-delta.md). Lossless by construction.
+    then nearly all zero. The demo's recording is 11 % smaller than with plain ``byteplanes``
+    (0.2's first form, still read; benchmarks/reports/2026-12-17-recording-size-delta.md) and
+    42 % smaller than with float32 spectra (with 2026-12-17-recording-size.md). Lossless by
+    construction.
     """
     if arr.dtype != np.uint16:
         return _encode_array(arr, FLOATS)
