@@ -97,6 +97,11 @@ def test_sim_deployment_converges_survives_a_localiser_kill_and_cleans_up(tmp_pa
             while time.monotonic() < deadline and len(poses) < n_before + 5:
                 time.sleep(0.1)
             assert len(poses) >= n_before + 5, "no poses after the restart"
+            # Poses at the odometry rate can be stamped past the newest truth received (the
+            # odometry runs one sample ahead), which _converged cannot judge yet: poll.
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and not _converged(poses, truth):
+                time.sleep(0.1)
             assert _converged(poses, truth), "the restarted localiser lost the pose:\n" + "\n".join(
                 [str(p) for p in poses[-6:]] + sup.lines[-30:]
             )
