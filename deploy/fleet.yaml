@@ -20,6 +20,7 @@ services:
         fallback: {mode: global}
       state_file: '{run_dir}/robot1-localiser-state.json'
       seed: 0
+      filter: {threads: 1}
   robot1-probe:
     kind: probe
     robot: robot1
@@ -65,6 +66,7 @@ services:
         fallback: {mode: global}
       state_file: '{run_dir}/robot2-localiser-state.json'
       seed: 1
+      filter: {threads: 1}
   robot2-probe:
     kind: probe
     robot: robot2
@@ -110,6 +112,7 @@ services:
         fallback: {mode: global}
       state_file: '{run_dir}/robot3-localiser-state.json'
       seed: 2
+      filter: {threads: 1}
   robot3-probe:
     kind: probe
     robot: robot3
@@ -155,6 +158,7 @@ services:
         fallback: {mode: global}
       state_file: '{run_dir}/robot4-localiser-state.json'
       seed: 3
+      filter: {threads: 1}
   robot4-probe:
     kind: probe
     robot: robot4

@@ -147,8 +147,11 @@ def _robot_services(params: FleetParams, k: int, robot: str) -> dict[str, Any]:
         "state_file": f"{{run_dir}}/{robot}-localiser-state.json",
         "seed": seed,
     }
+    # One thread per localiser: N localisers and their sims share the base station's cores,
+    # and a parallel kernel waits for its slowest thread (deploy/sim.yaml measured the same).
+    loc["filter"] = {"threads": 1}
     if params.particles is not None:
-        loc["filter"] = {"particles": params.particles}
+        loc["filter"]["particles"] = params.particles
     out: dict[str, Any] = {
         f"{robot}-localiser": {
             "kind": "localiser", "robot": robot,

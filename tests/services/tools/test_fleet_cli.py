@@ -90,7 +90,7 @@ def test_cli_writes_the_file_and_refuses_a_bad_n(tmp_path, capsys) -> None:
                      "--listen", "tcp/127.0.0.1:7555"]) == 0  # fmt: skip
     data = yaml.safe_load((tmp_path / "fleet.yaml").read_text())
     assert data["router"]["listen"] == ["tcp/127.0.0.1:7555"]
-    assert data["services"]["robot3-localiser"]["config"]["filter"] == {"particles": 500}
+    assert data["services"]["robot3-localiser"]["config"]["filter"] == {"threads": 1, "particles": 500}
     assert "--particles 500" in (tmp_path / "fleet.yaml").read_text().splitlines()[2]
     assert cli.main(["fleet", "generate", "0", str(tmp_path / "x")]) == 2
     assert "robots: 0 is not in 1..16" in capsys.readouterr().err
