@@ -158,6 +158,10 @@ class MaterialMcl:
         self._log_w_fast: float | None = None
         self.counters: Counter[str] = Counter()
         self.timing: Counter[str] = Counter()
+        self.progress: Callable[[], None] | None = None
+        """Called before every evaluation of the particles' likelihood (one per plain update,
+        one per stage and Metropolis step of a tempered one), so that a caller's loop watchdog
+        sees a long update advance rather than hang (the service's; tests/services)."""
 
     def warm_up(self) -> None:
         """Run every compiled kernel this configuration uses once, on a throwaway scan.
@@ -401,6 +405,8 @@ class MaterialMcl:
         """Log-weight update (N,) of particles ``poses`` (N, 3) for the probe's ``obs`` and, if
         given, the lidar's range observation ``ranges`` (which then replaces the probe's ranges
         in the range model; the two sets of readings are weighed apart and multiplied)."""
+        if self.progress is not None:
+            self.progress()
         p = self.params
         lidar = self.params.uses_lidar and (ranges is not None or p.range_source == "lidar")
         log_lik = self._probe_log_likelihood(poses, obs, with_range=not lidar)

@@ -213,6 +213,9 @@ class LocaliserService:
         preprocessor = Preprocessor(p.preprocessing, self.map.axis)
         seed = np.random.SeedSequence(p.seed, spawn_key=(_FILTER_STREAM,))
         self.engine = MaterialMcl(self.map, config.filter, preprocessor, seed, p.convergence())
+        # A tempered first update (a global start) on a crowded host can outlast
+        # watchdog_stall_s; it advances between its likelihood evaluations, so tick there.
+        self.engine.progress = self._tick
         self._scans = ScanRing(p.ring_capacity)
         self._lidar = ScanRing(_LIDAR_RING)
         self._last_lidar_ns = -1

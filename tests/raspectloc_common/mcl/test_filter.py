@@ -232,3 +232,24 @@ def test_thread_count_is_checked_and_capped_at_numbas():
         assert _kernels.use_threads(1) == 1 and numba.get_num_threads() == 1
     finally:
         numba.set_num_threads(before)
+
+
+def test_progress_is_called_before_every_likelihood_evaluation(room, monkeypatch):
+    # The service ticks its loop watchdog here: a tempered first update evaluates the
+    # likelihood once per stage and Metropolis step, so it must call progress as often.
+    calls = {"progress": 0, "likelihood": 0}
+    honest_likelihood, honest_init = MaterialMcl._log_likelihood, MaterialMcl.__init__
+
+    def counted(self, *args, **kwargs):
+        calls["likelihood"] += 1
+        return honest_likelihood(self, *args, **kwargs)
+
+    def init(self, *args, **kwargs):
+        honest_init(self, *args, **kwargs)
+        self.progress = lambda: calls.__setitem__("progress", calls["progress"] + 1)
+
+    monkeypatch.setattr(MaterialMcl, "_log_likelihood", counted)
+    monkeypatch.setattr(MaterialMcl, "__init__", init)
+    mcl, estimates, _ = _run(room, PARAMS)
+    assert mcl.counters["anneal_stages"] >= 1
+    assert calls["progress"] == calls["likelihood"] > len(estimates)
