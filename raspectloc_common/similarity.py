@@ -133,8 +133,9 @@ class Similarity:
             blocks = min(_kernels.numba.get_num_threads(), a.shape[0])
             code, *library_side = self._compiled
             lik = _kernels.likelihood_rows(code, np.ascontiguousarray(a), *library_side, blocks)
-            return lik[0] if was_1d else lik
-        return self._likelihood_numpy(a)[0] if was_1d else self._likelihood_numpy(a)
+        else:
+            lik = self._likelihood_numpy(a)
+        return lik[0] if was_1d else lik
 
     def _likelihood_numpy(self, a: np.ndarray) -> np.ndarray:
         p = self.params
@@ -153,21 +154,20 @@ class Similarity:
         """``_kernels.likelihood_rows``' arguments but the observations and the block count:
         (function code, lib, lib_norm, dx, k, param, window)."""
         p, none = self.params, np.zeros(0)
-        code = FUNCTIONS.index(self.name)
+        lib, lib_norm, dx = self._lib, none, none
         if self.name == "sam":
-            tail = (self._lib, none, none, p.sam_k, 0.0)
+            k, param = p.sam_k, 0.0
         elif self.name == "kl":
-            tail = (self._lib, none, none, p.kl_k, p.kl_epsilon)
+            k, param = p.kl_k, p.kl_epsilon
         elif self.name == "wasserstein":
-            tail = (self._lib, none, np.asarray(self.axis.spacing, float), p.wasserstein_k, 0.0)
+            k, param, dx = p.wasserstein_k, 0.0, np.asarray(self.axis.spacing, float)
         elif self.name == "modl2":
-            tail = (self._lib, none, none, p.modl2_k, p.modl2_sum)
-        else:
-            g_rows = np.ascontiguousarray(self._lib[0].T)
-            tail = (g_rows, self._lib[1], none, 1.0, p.slk_exponent)
-        lib, lib_norm, dx, k, param = tail
+            k, param = p.modl2_k, p.modl2_sum
+        else:  # G b as rows, and sqrt(S(b, b))
+            lib, lib_norm, k, param = self._lib[0].T, self._lib[1], 1.0, p.slk_exponent
         lib = np.ascontiguousarray(lib, dtype=np.float64)
-        return code, lib, lib_norm, dx, float(k), float(param), int(p.slk_window)
+        return (FUNCTIONS.index(self.name), lib, lib_norm, dx, float(k), float(param),
+                int(p.slk_window))  # fmt: skip
 
     def _observed(self, observed: np.ndarray, validate: bool) -> tuple[np.ndarray, bool]:
         if validate:

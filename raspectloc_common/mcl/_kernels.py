@@ -45,10 +45,18 @@ def use_threads(threads: int) -> int:
     return n
 
 
+def lookup(grid_map, grid: np.ndarray, xy: np.ndarray, outside):
+    """``grid`` (H, W), a layer of ``grid_map``'s cells, at the points ``xy`` (N, 2) [m];
+    ``outside`` for points off the map (``grid_values``: MaterialMap._lookup in one pass)."""
+    return grid_values(grid, float(grid_map.origin[0]), float(grid_map.origin[1]),
+                       float(grid_map.resolution), np.ascontiguousarray(xy, dtype=np.float64),
+                       outside)  # fmt: skip
+
+
 QUEUED = -3
+"""Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 PARALLEL_MIN = 10_000
 """Particle count from which a cheap per-particle kernel runs on more than one thread."""
-"""Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 _SQRT2 = math.sqrt(2.0)
 _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
 

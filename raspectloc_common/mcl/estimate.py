@@ -109,7 +109,11 @@ def circular_std(angles: np.ndarray, weights: np.ndarray | None = None) -> float
     total = w.sum()
     if not np.isfinite(total) or total <= 0:
         raise ValueError(f"weights: must sum to a positive finite number, got {total}")
-    r = math.hypot(w @ np.cos(angles), w @ np.sin(angles)) / total
+    return _circular_std_of(math.hypot(w @ np.cos(angles), w @ np.sin(angles)) / total)
+
+
+def _circular_std_of(r: float) -> float:
+    """sqrt(-2 ln R) for a mean resultant length R; inf when R is 0."""
     return math.inf if r <= 0 else math.sqrt(max(-2.0 * math.log(min(r, 1.0)), 0.0))
 
 
@@ -139,15 +143,14 @@ def _moments(poses: np.ndarray, weights: np.ndarray) -> tuple[PoseEstimate, floa
     else:
         w = w / total
         mean_xy = w @ poses[:, :2]
-        yaw = float(np.arctan2(w @ np.sin(poses[:, 2]), w @ np.cos(poses[:, 2])))
+        sin, cos = w @ np.sin(poses[:, 2]), w @ np.cos(poses[:, 2])
+        yaw, r = float(np.arctan2(sin, cos)), math.hypot(cos, sin)
         deviations = np.empty_like(poses, dtype=np.float64)
         deviations[:, :2] = poses[:, :2] - mean_xy
         deviations[:, 2] = wrap_angle(poses[:, 2] - yaw)
         covariance = (deviations * w[:, None]).T @ deviations
         estimate = PoseEstimate(pose=np.array([mean_xy[0], mean_xy[1], yaw]), covariance=covariance)
-        r = math.hypot(w @ np.cos(poses[:, 2]), w @ np.sin(poses[:, 2]))
-    yaw_std = math.inf if r <= 0 else math.sqrt(max(-2.0 * math.log(min(r, 1.0)), 0.0))
-    return estimate, yaw_std
+    return estimate, _circular_std_of(r)
 
 
 def analyse_modes(

@@ -423,10 +423,7 @@ class MaterialMcl:
         """bool (N,): the particles on free cells (``MaterialMap.is_free_at``), compiled."""
         if not _kernels.available:
             return self.map.is_free_at(poses[:, :2])
-        grid = self.map
-        return _kernels.grid_values(grid.free, float(grid.origin[0]), float(grid.origin[1]),
-                                    float(grid.resolution), np.ascontiguousarray(poses[:, :2]),
-                                    False)  # fmt: skip
+        return _kernels.lookup(self.map, self.map.free, poses[:, :2], False)
 
     def _probe_log_likelihood(
         self, poses: np.ndarray, obs: Observation, with_range: bool

@@ -74,15 +74,11 @@ class PanoramaCache:
         if _kernels.available:
             # One compiled pass, no (N, 2) arrays; the cells not cast yet (few: those particles
             # moved onto) are cast as below, then looked up again.
-            grid, flat = self.map, np.ascontiguousarray(flat)
-            args = (float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), flat)
-            slot = _kernels.grid_values(self._slot, *args, -2)
+            slot = _kernels.lookup(self.map, self._slot, flat, -2)
             missing = slot == -1
             if missing.any():
-                cells = grid.world_to_cell(flat[missing])
-                linear = np.unique(cells[:, 1] * grid.width + cells[:, 0])
-                self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
-                slot = _kernels.grid_values(self._slot, *args, -2)
+                self._fill_cells(self.map.world_to_cell(flat[missing]))
+                slot = _kernels.lookup(self.map, self._slot, flat, -2)
             return np.maximum(slot, -1).astype(np.int64).reshape(xy.shape[:-1])
         cells = self.map.world_to_cell(flat)
         inside = self.map.in_bounds(cells)
@@ -92,12 +88,20 @@ class PanoramaCache:
         need = inside.copy()
         need[inside] = self._slot[row, col] == -1
         if need.any():
-            # Unique cells by linear index: np.unique(axis=0) on (K, 2) rows was 2/3 of an update.
-            linear = np.unique(cells[need, 1] * self.map.width + cells[need, 0])
-            self._fill(np.column_stack([linear % self.map.width, linear // self.map.width]))
+            self._fill_cells(cells[need])
             slot[inside] = self._slot[row, col]
         slot[slot < 0] = -1
         return slot.reshape(xy.shape[:-1])
+
+    def _fill_cells(self, cells: np.ndarray) -> None:
+        """Cast the free, not yet cast cells ``cells`` (K, 2) (col, row), repeats allowed."""
+        # Unique cells by linear index: np.unique(axis=0) on (K, 2) rows was 2/3 of an update.
+        self._fill_linear(np.unique(cells[:, 1] * self.map.width + cells[:, 0]))
+
+    def _fill_linear(self, linear: np.ndarray) -> None:
+        """``_fill`` of distinct cells given by linear index row * W + col."""
+        width = self.map.width
+        self._fill(np.column_stack([linear % width, linear // width]))
 
     def gather_material(self, slots: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """Material (-1 none, or not a free cell) at panorama rows ``slots`` and world bearings
@@ -138,7 +142,7 @@ class PanoramaCache:
         if k:
             linear = found[:k]
             try:
-                self._fill(np.column_stack([linear % grid.width, linear // grid.width]))
+                self._fill_linear(linear)
             except BaseException:  # never leave a cell marked as being cast
                 self._slot.flat[linear] = -1
                 raise
