@@ -422,3 +422,26 @@ if numba is not None:
             else:
                 out[i] = outside
         return out
+
+    @numba.njit(cache=True)
+    def systematic_indices(weights, total, offset, count):
+        """resampling.low_variance_resample's indices from ``weights`` (N,) summing to
+        ``total``: for the pointers (offset + i) / count, i < count, the number of entries of
+        cumsum(weights / total) (its last entry set to 1) <= the pointer (searchsorted, side
+        "right"), at most N - 1. The pointers increase, so one merge walk that sums as it goes
+        (the running sum in np.cumsum's order) replaces the cumulative array and a binary
+        search per pointer, with the same indices."""
+        n = weights.shape[0]
+        out = np.empty(count, dtype=np.int64)
+        j = 0
+        cumulative = 1.0 if n == 1 else weights[0] / total
+        for i in range(count):
+            pointer = (offset + i) / count
+            while j < n and cumulative <= pointer:
+                j += 1
+                if j == n - 1:
+                    cumulative = 1.0  # as the numpy form: no pointer left unmatched
+                elif j < n:
+                    cumulative += weights[j] / total
+            out[i] = j if j < n else n - 1
+        return out

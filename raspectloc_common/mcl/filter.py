@@ -15,6 +15,7 @@ Sensor mounts (``probe_mount``, ``lidar_mount``) place every ray at the sensor (
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -261,11 +262,12 @@ class MaterialMcl:
             return False
         if self._last_odom is None:
             return True
-        delta = relative(self._last_odom, self.odometry.at([stamp])[0])
-        return bool(
-            np.hypot(delta[0], delta[1]) >= self.params.update_min_d
-            or abs(delta[2]) >= self.params.update_min_a
-        )
+        last, now = self._last_odom, self.odometry.at([stamp])[0]
+        # relative(last, now)'s distance and turn without building it (the rotation into
+        # last's frame keeps the distance): once per scan, where relative() was 20 us.
+        moved = math.hypot(now[0] - last[0], now[1] - last[1])
+        turned = abs(float(wrap_angle(now[2] - last[2])))
+        return bool(moved >= self.params.update_min_d or turned >= self.params.update_min_a)
 
     def skip_gated_scan(self) -> None:
         """Count a scan that the caller did not pass in because ``needs_update`` said no (the
@@ -497,10 +499,16 @@ class MaterialMcl:
         if not np.any(np.isfinite(log_w)):
             recovered = self._recover()
             log_w = self.log_weights.copy()
-        log_w_avg = float(np.logaddexp.reduce(log_w))  # sum_i w_prev_i * L_i
+        # log sum_i w_prev_i * L_i, shifted by its largest term: np.logaddexp.reduce (a log1p
+        # and an exp per particle) and the exp after it took 28 us at 1,000 particles, this
+        # 12 us (benchmarks/reports/2026-12-18-hot-paths.md).
+        peak = float(log_w.max())
+        shifted = np.exp(log_w - peak)
+        total = float(shifted.sum())
+        log_w_avg = peak + math.log(total)
         self._track_averages(log_w_avg)
         log_w = log_w - log_w_avg
-        weights = np.exp(log_w)
+        weights = shifted / total
         modes = analyse_modes(self.poses, weights, self.convergence)
         ess = effective_sample_size(weights)
         resampled = False

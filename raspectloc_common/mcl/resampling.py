@@ -13,6 +13,8 @@ from statistics import NormalDist
 
 import numpy as np
 
+from raspectloc_common.mcl import _kernels
+
 
 def effective_sample_size(weights: np.ndarray) -> float:
     """ESS = 1 / sum(w_i^2) of normalised weights ``weights`` (N,); in [1, N]."""
@@ -36,9 +38,15 @@ def low_variance_resample(weights: np.ndarray, count: int, rng: np.random.Genera
     total = w.sum()
     if not np.isfinite(total) or total <= 0:
         raise ValueError(f"weights: must sum to a positive finite number, got {total}")
+    offset = rng.random()
+    if _kernels.available:
+        # One compiled merge walk instead of the cumulative array and a binary search per
+        # pointer: the same indices, faster (benchmarks/reports/2026-12-18-hot-paths.md).
+        return _kernels.systematic_indices(np.ascontiguousarray(w), float(total), offset,
+                                           int(count))  # fmt: skip
     cumulative = np.cumsum(w / total)
     cumulative[-1] = 1.0  # guard against round-off leaving the last pointer unmatched
-    pointers = (rng.random() + np.arange(count)) / count
+    pointers = (offset + np.arange(count)) / count
     return np.searchsorted(cumulative, pointers, side="right").clip(0, w.size - 1)
 
 

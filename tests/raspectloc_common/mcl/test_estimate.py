@@ -61,3 +61,22 @@ def test_compiled_moments_match_the_numpy_form(spread, monkeypatch):
     np.testing.assert_allclose(modes.mode_weights, again.mode_weights, rtol=1e-12)
     assert modes.converged == again.converged
     assert modes.yaw_circular_std == pytest.approx(again.yaw_circular_std, rel=1e-12)
+
+
+def test_position_std_is_the_larger_xy_eigenvalue_as_numpy_computes_it():
+    # The closed form against LAPACK (numpy's eigvalsh): isotropic, elongated along a
+    # diagonal, degenerate (a line, a point) and far-from-origin scales.
+    from raspectloc_common.mcl.estimate import PoseEstimate
+
+    rng = np.random.default_rng(3)
+    blocks = [np.eye(2) * 0.04, np.array([[1e-6, 0.0], [0.0, 0.0]]), np.zeros((2, 2)),
+              np.array([[2.0, 1.999999], [1.999999, 2.0]]), np.diag([1e-12, 9.0])]  # fmt: skip
+    for _ in range(200):
+        a = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-4, 2)
+        blocks.append(a @ a.T)
+    for block in blocks:
+        cov = np.eye(3)
+        cov[:2, :2] = block
+        expected = np.sqrt(max(np.linalg.eigvalsh(block).max(), 0.0))
+        got = PoseEstimate(np.zeros(3), cov).position_std
+        assert got == pytest.approx(expected, rel=1e-9, abs=1e-12)

@@ -79,3 +79,30 @@ def test_kld_params_checked():
         KldParams(min_particles=10, max_particles=5)
     with pytest.raises(ValueError, match="pf_z"):
         KldParams(pf_z=2.33)
+
+
+@pytest.mark.parametrize(("n", "count"), [(1, 5), (2, 9), (7, 100), (1000, 1000), (1000, 5000),
+                                          (3000, 10), (20_000, 20_000)])  # fmt: skip
+def test_compiled_resample_draws_the_numpy_forms_indices(n, count, monkeypatch):
+    # The merge walk against numpy's cumsum + searchsorted: zero weights (runs of them, at
+    # either end), a weight far above the rest, the same generator state.
+    from raspectloc_common.mcl import _kernels
+
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(n + count)
+    cases = [rng.random(n), np.exp(rng.normal(0, 4, n)), np.ones(n)]
+    zeros = rng.random(n)
+    zeros[rng.random(n) < 0.6] = 0.0
+    zeros[-1] = 1.0
+    ends = rng.random(n)
+    ends[-(n // 2 + 1):] = 0.0
+    ends[0] = 1.0
+    cases += [zeros, ends]
+    for seed, w in enumerate(cases):
+        fast = low_variance_resample(w, count, np.random.default_rng(seed))
+        with monkeypatch.context() as m:
+            m.setattr(_kernels, "available", False)
+            slow = low_variance_resample(w, count, np.random.default_rng(seed))
+        np.testing.assert_array_equal(fast, slow)
+        assert fast.dtype == slow.dtype
