@@ -67,9 +67,10 @@ def cases(
     called before) per row."""
     from raspectloc_common.cvssp import import_cvssp
     from raspectloc_common.experiment import filter_params_for
-    from raspectloc_common.mcl.estimate import analyse_modes
+    from raspectloc_common.mcl.estimate import PoseEstimate, analyse_modes
     from raspectloc_common.mcl.motion import OdometryMotionModel
     from raspectloc_common.mcl.panorama import PanoramaCache
+    from raspectloc_common.mcl.resampling import low_variance_resample, normalise_log_weights
     from raspectloc_common.sim.presets import load_preset
     from raspectloc_common.sim.scenario import Scenario
     from raspectloc_common.similarity import FUNCTIONS, Similarity
@@ -115,7 +116,26 @@ def cases(
         out.append(("panorama slots (cells already cast)", f"{n:,}",
                     lambda c=cache, p=poses: c.slots(p[:, :2]),
                     lambda c=cache, p=poses: c.slots(p[:, :2]), False))  # fmt: skip
+        out.append(("low-variance resample", f"{n:,}",
+                    lambda w=weights, k=n: low_variance_resample(w, k, np.random.default_rng(2)),
+                    lambda w=weights, k=n: low_variance_resample(w, k, np.random.default_rng(2)),
+                    False))  # fmt: skip
+        log_w = np.log(weights) - 700.0
+        out.append(("weight normalisation (np.logaddexp.reduce + exp / shifted by the largest)",
+                    f"{n:,}", lambda lw=log_w: _normalised_before(lw),
+                    lambda lw=log_w: normalise_log_weights(lw), True))  # fmt: skip
+    cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.02, 0.0], [0.0, 0.0, 0.01]])
+    estimate = PoseEstimate(np.zeros(3), cov)
+    out.append(("position std (numpy eigvalsh / closed form)", "one estimate",
+                lambda: float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))),
+                lambda: estimate.position_std, True))  # fmt: skip
     return out
+
+
+def _normalised_before(log_w: np.ndarray) -> tuple[float, np.ndarray]:
+    """The weight normalisation of the filter before 2026-12-18 (for its row)."""
+    total = float(np.logaddexp.reduce(log_w))
+    return total, np.exp(log_w - total)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
         "(20, 10, 0.3) with sigma (0.3 m, 0.3 m, 0.1 rad), weights uniform in [0.5, 1]",
         "- before: the form that ran before this session's change. Similarity: the numpy "
         "transforms around the compiled pairwise kernels that W1 and Mod.L2 had; estimate, "
-        "motion, slots: the numpy code that still runs without numba (the kernels' "
-        "`available` off); modpoly: the compiled generic loops with a zero basis row added "
+        "motion, slots, resample: the numpy code that still runs without numba (the kernels' "
+        "`available` off); weight normalisation and position std: the code before 2026-12-18 "
+        "(np.logaddexp.reduce and an exp; numpy's eigvalsh); modpoly: the compiled generic loops with a zero basis row added "
         "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
         "an upper bound of their cost)",
         f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "

@@ -35,8 +35,9 @@ class PoseEstimate:
         """sqrt of the larger eigenvalue of the x-y covariance block [m].
 
         The 2 x 2 symmetric block's eigenvalue in closed form, (a + c) / 2 + hypot((a - c) / 2,
-        b), two positive terms, so no cancellation (tested against numpy's eigvalsh): a LAPACK
-        call was 15 us, three times per filter update.
+        b), two positive terms, so no cancellation (tested against numpy's eigvalsh): 0.001 ms
+        where eigvalsh took 0.009, three times per filter update (benchmarks/reports/
+        2026-12-18-hot-paths.md).
         """
         a, b, c = (float(v) for v in (self.covariance[0, 0], self.covariance[0, 1],
                                       self.covariance[1, 1]))  # fmt: skip

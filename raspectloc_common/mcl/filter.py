@@ -46,6 +46,7 @@ from raspectloc_common.mcl.resampling import (
     effective_sample_size,
     kld_resample,
     low_variance_resample,
+    normalise_log_weights,
 )
 from raspectloc_common.mcl.sensors import (
     MaterialBeamModel,
@@ -499,16 +500,9 @@ class MaterialMcl:
         if not np.any(np.isfinite(log_w)):
             recovered = self._recover()
             log_w = self.log_weights.copy()
-        # log sum_i w_prev_i * L_i, shifted by its largest term: np.logaddexp.reduce (a log1p
-        # and an exp per particle) and the exp after it took 28 us at 1,000 particles, this
-        # 12 us (benchmarks/reports/2026-12-18-hot-paths.md).
-        peak = float(log_w.max())
-        shifted = np.exp(log_w - peak)
-        total = float(shifted.sum())
-        log_w_avg = peak + math.log(total)
+        log_w_avg, weights = normalise_log_weights(log_w)  # log sum_i w_prev_i * L_i
         self._track_averages(log_w_avg)
         log_w = log_w - log_w_avg
-        weights = shifted / total
         modes = analyse_modes(self.poses, weights, self.convergence)
         ess = effective_sample_size(weights)
         resampled = False

@@ -8,6 +8,7 @@ RaSpectLoc code did (kld_z = 0.99).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from statistics import NormalDist
 
@@ -26,6 +27,20 @@ def effective_sample_size(weights: np.ndarray) -> float:
     return float(1.0 / np.dot(w, w))
 
 
+def normalise_log_weights(log_weights: np.ndarray) -> tuple[float, np.ndarray]:
+    """(log sum_i exp(l_i), weights exp(l_i) / that sum) of log-weights ``log_weights`` (N,)
+    with a finite largest entry, shifted by that entry (no overflow or underflow to all zero).
+
+    The shift by the largest term replaces np.logaddexp.reduce (a log1p and an exp per entry)
+    and a second exp: 0.041 against 0.012 ms at 1,000 particles, 4.3 against 1.1 ms at 100,000
+    (benchmarks/reports/2026-12-18-hot-paths.md); the sums agree to the last bits (tests).
+    """
+    peak = float(log_weights.max())
+    shifted = np.exp(log_weights - peak)
+    total = float(shifted.sum())
+    return peak + math.log(total), shifted / total
+
+
 def low_variance_resample(weights: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """Indices (count,) drawn by the low-variance (systematic) sampler from ``weights`` (N,).
 
@@ -41,7 +56,8 @@ def low_variance_resample(weights: np.ndarray, count: int, rng: np.random.Genera
     offset = rng.random()
     if _kernels.available:
         # One compiled merge walk instead of the cumulative array and a binary search per
-        # pointer: the same indices, faster (benchmarks/reports/2026-12-18-hot-paths.md).
+        # pointer: the same indices, 0.070 -> 0.030 ms at 1,000 particles and 3.0 -> 0.71 ms
+        # at 100,000 (benchmarks/reports/2026-12-18-hot-paths.md).
         return _kernels.systematic_indices(np.ascontiguousarray(w), float(total), offset,
                                            int(count))  # fmt: skip
     cumulative = np.cumsum(w / total)

@@ -8,6 +8,7 @@ from raspectloc_common.mcl.resampling import (
     kld_resample,
     low_variance_resample,
     normal_quantile,
+    normalise_log_weights,
 )
 
 
@@ -106,3 +107,16 @@ def test_compiled_resample_draws_the_numpy_forms_indices(n, count, monkeypatch):
             slow = low_variance_resample(w, count, np.random.default_rng(seed))
         np.testing.assert_array_equal(fast, slow)
         assert fast.dtype == slow.dtype
+
+
+def test_normalise_log_weights_against_scipy_logsumexp():
+    from scipy.special import logsumexp, softmax
+
+    rng = np.random.default_rng(5)
+    cases = [rng.normal(0, 1, 1000), rng.normal(-5000, 40, 1000), rng.normal(700, 5, 10),
+             np.array([-np.inf, -3.0, -np.inf, -2.5]), np.array([12.0])]  # fmt: skip
+    for log_w in cases:
+        total, weights = normalise_log_weights(log_w)
+        assert total == pytest.approx(logsumexp(log_w), rel=1e-14, abs=1e-12)
+        np.testing.assert_allclose(weights, softmax(log_w), rtol=1e-12, atol=1e-300)
+        assert weights.sum() == pytest.approx(1.0, rel=1e-14)
