@@ -129,14 +129,15 @@ class MaterialMcl:
         # observation later is writable, so this keeps it to one compilation.
         library = preprocessor.apply(np.array(grid_map.spectra))
         self.similarity = Similarity(params.function, library, grid_map.axis, params.similarity)
-        self.cache = PanoramaCache(grid_map, params.panorama_bins, params.max_range)
+        cache_bytes = int(params.panorama_cache_mb * 1e6)
+        self.cache = PanoramaCache(grid_map, params.panorama_bins, params.max_range, cache_bytes)
         self.range_model = self._range_model(params.max_range) if params.uses_range else None
         # The lidar's own range model and panoramas (its range is not the probe's).
         self.lidar_range_model = (
             self._range_model(params.lidar_max_range) if params.uses_lidar else None
         )
         self.lidar_cache = (
-            PanoramaCache(grid_map, params.panorama_bins, params.lidar_max_range)
+            PanoramaCache(grid_map, params.panorama_bins, params.lidar_max_range, cache_bytes)
             if params.uses_lidar and params.range_model == "beam"
             else self.cache
         )
@@ -410,6 +411,11 @@ class MaterialMcl:
         in the range model; the two sets of readings are weighed apart and multiplied)."""
         if self.progress is not None:
             self.progress()
+        # Between evaluations, never inside one: no panorama row moves under a slot in use.
+        for cache in {id(c): c for c in (self.cache, self.lidar_cache)}.values():
+            dropped = cache.trim(poses[:, :2])
+            if dropped:
+                self.counters["panorama_cells_dropped"] += dropped
         p = self.params
         lidar = self.params.uses_lidar and (ranges is not None or p.range_source == "lidar")
         log_lik = self._probe_log_likelihood(poses, obs, with_range=not lidar)

@@ -9,7 +9,15 @@ Panoramas are cast lazily, the first time a particle lands in a cell, and kept.
 
 Approximation: the ray starts at the cell centre (within res/sqrt(2) of the particle) and the
 bearing is rounded to the nearest bin (within 180/bins degrees). Memory: 3 bytes per bearing per
-visited cell (uint16 range in millimetres, int8 material), about 1 KB per cell at 360 bins.
+visited cell (uint16 range in millimetres, int8 material), about 1 KB per cell at 360 bins, plus
+a 4-byte slot per map cell.
+
+Bound: with ``max_bytes`` the rows' memory is held near that bound. ``trim(xy)``, called by the
+filter before each likelihood evaluation (never inside one, so no row moves under a slot in use),
+keeps the rows of the cells under the points ``xy`` (the particles) and drops the others when the
+rows (allocated, not only filled) are over the bound; a dropped cell is cast again if a particle
+comes back to it. One evaluation may grow the rows beyond the bound (a spread cloud meets many
+new cells); the next trim brings them back, unless the cells under the particles alone need more.
 """
 
 from __future__ import annotations
@@ -35,11 +43,23 @@ class PanoramaCache:
     bins : number of bearing bins over the full circle; max_range : [m], at most 65.5 m.
     """
 
-    def __init__(self, grid_map: MaterialMap, bins: int = 360, max_range: float = 12.0):
+    def __init__(
+        self,
+        grid_map: MaterialMap,
+        bins: int = 360,
+        max_range: float = 12.0,
+        max_bytes: int | None = None,
+    ):
         if bins < 4:
             raise ValueError(f"bins: must be >= 4, got {bins}")
         if not 0 < max_range < NO_HIT_MM / 1000.0:
             raise ValueError(f"max_range: must lie in (0, {NO_HIT_MM / 1000.0}) m, got {max_range}")
+        if max_bytes is not None and max_bytes < 3 * bins:
+            raise ValueError(f"max_bytes: must hold at least one row ({3 * bins} bytes), got "
+                             f"{max_bytes}")  # fmt: skip
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
+        self.cells_dropped = 0
+        self._kept = 0  # cells kept by the last trim
         self.map = grid_map
         self.bins = int(bins)
         self.max_range = float(max_range)
@@ -58,7 +78,43 @@ class PanoramaCache:
 
     @property
     def nbytes(self) -> int:
-        return int(self._slot.nbytes + self._ranges_mm.nbytes + self._material.nbytes)
+        return int(self._slot.nbytes + self.row_bytes)
+
+    @property
+    def row_bytes(self) -> int:
+        """Memory of the panorama rows, allocated (what ``max_bytes`` bounds) [bytes]."""
+        return int(self._ranges_mm.nbytes + self._material.nbytes)
+
+    def _row_limit(self) -> int | None:
+        return None if self.max_bytes is None else self.max_bytes // (3 * self.bins)
+
+    def trim(self, xy: np.ndarray) -> int:
+        """Drop the rows of the cells not under the points ``xy`` (N, 2) [m] when the rows are
+        over ``max_bytes``; returns how many cells were dropped (0 without a bound)."""
+        limit = self._row_limit()
+        # Over the bound, and with cells cast since the last trim (when the cells under the
+        # particles alone need more than the bound, a trim per evaluation would drop nothing).
+        if limit is None or self._ranges_mm.shape[0] <= limit or self._filled <= self._kept:
+            return 0
+        flat = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        cells = self.map.world_to_cell(flat)
+        inside = self.map.in_bounds(cells)
+        under = self._slot[cells[inside, 1], cells[inside, 0]]
+        kept = np.unique(under[under >= 0])
+        dropped = self._filled - kept.size
+        renumber = np.full(self._filled, -1, dtype=np.int32)
+        renumber[kept] = np.arange(kept.size, dtype=np.int32)
+        cast = self._slot >= 0
+        self._slot[cast] = renumber[self._slot[cast]]  # dropped cells: -1, "not cast yet"
+        capacity = max(kept.size, min(limit, max(2 * kept.size, 1024)))
+        for name in ("_ranges_mm", "_material"):
+            old = getattr(self, name)
+            rows = np.empty((capacity, self.bins), dtype=old.dtype)  # a new, smaller block
+            rows[: kept.size] = old[kept]
+            setattr(self, name, rows)
+        self._filled = self._kept = int(kept.size)
+        self.cells_dropped += int(dropped)
+        return int(dropped)
 
     def bearing_bins(self, angles: np.ndarray) -> np.ndarray:
         """Nearest bin index of world bearings ``angles`` [rad] (any shape)."""
@@ -209,6 +265,9 @@ class PanoramaCache:
         if needed <= capacity:
             return
         new_capacity = max(needed, 2 * capacity, 1024)
+        limit = self._row_limit()
+        if limit is not None:  # grow up to the bound, beyond it only as far as needed
+            new_capacity = max(needed, min(new_capacity, limit))
         for name in ("_ranges_mm", "_material"):
             old = getattr(self, name)
             grown = np.empty((new_capacity, self.bins), dtype=old.dtype)

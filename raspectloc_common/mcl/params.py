@@ -88,6 +88,11 @@ class FilterParams:
     """The probe's range [m] (nav2: laser_max_range)."""
     panorama_bins: int = 360
     """Bearing bins of the per-cell panoramas used for ray casting."""
+    panorama_cache_mb: float = 64.0
+    """Memory bound of the cached panoramas' rows per cache [MB] (about 1 KB per visited cell
+    at 360 bins; the per-map-cell index, 4 bytes a cell, comes on top). Over it, the cells not
+    under a particle are dropped before the next likelihood evaluation and cast again if
+    visited again; 64 MB holds about 59,000 cells (150 m^2 of free space at 5 cm cells)."""
     motion: OdometryMotionModelParams = field(default_factory=OdometryMotionModelParams)
     """Odometry motion model noise, alpha1..alpha4."""
     range_likelihood_field: RangeLikelihoodFieldModelParams = field(
@@ -195,6 +200,11 @@ class FilterParams:
             raise ValueError(f"max_range: must be positive, got {self.max_range}")
         if self.panorama_bins < 36:
             raise ValueError(f"panorama_bins: must be >= 36, got {self.panorama_bins}")
+        if not (math.isfinite(self.panorama_cache_mb)
+                and self.panorama_cache_mb * 1e6 >= 3 * self.panorama_bins):  # fmt: skip
+            raise ValueError(f"panorama_cache_mb: must be finite and hold at least one "
+                             f"panorama ({3 * self.panorama_bins} bytes), got "
+                             f"{self.panorama_cache_mb}")  # fmt: skip
         if self.anneal_max_stages < 1 or self.anneal_mh_steps < 0:
             raise ValueError("anneal_max_stages: must be >= 1; anneal_mh_steps: must be >= 0")
         if not 0.0 < self.anneal_ess_ratio < 1.0:

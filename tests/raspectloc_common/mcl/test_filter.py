@@ -100,6 +100,19 @@ def test_seeded_runs_repeat_bit_for_bit(room):
     assert not np.array_equal(a.poses, c.poses)
 
 
+@pytest.mark.parametrize("overrides", [{}, {"eps_range": 0.5, "eps_material": 0.5,
+                                           "range_model": "beam"}])  # fmt: skip
+def test_a_bounded_panorama_cache_changes_no_pose(room, overrides):
+    # 0.02 MB holds 18 panoramas at 360 bins; the 300 particles' cells are many more, so the
+    # cache drops and recasts cells every update, and a recast row is the same cast.
+    a, _, _ = _run(room, replace(PARAMS, **overrides), seed=3)
+    b, _, _ = _run(room, replace(PARAMS, panorama_cache_mb=0.02, **overrides), seed=3)
+    assert b.counters["panorama_cells_dropped"] > 0 and "panorama_cells_dropped" not in a.counters
+    assert b.cache.cells_filled < a.cache.cells_filled
+    np.testing.assert_array_equal(a.poses, b.poses)
+    np.testing.assert_array_equal(a.log_weights, b.log_weights)
+
+
 def test_kld_adapts_the_particle_count(room):
     params = replace(
         PARAMS,
@@ -180,6 +193,9 @@ def test_params_are_checked():
         FilterParams(function="cosine")
     with pytest.raises(ValueError, match="alpha_fast"):
         FilterParams(alpha_slow=0.1, alpha_fast=0.05)
+    for bad in (0.0, -1.0, float("nan"), float("inf"), 1e-4):
+        with pytest.raises(ValueError, match="panorama_cache_mb"):
+            FilterParams(panorama_cache_mb=bad)
 
 
 @pytest.mark.parametrize(

@@ -116,3 +116,42 @@ def test_compiled_cell_lookups_match_the_map(room, monkeypatch):
     np.testing.assert_array_equal(again, compiled.slots(xy[:-2]))
     np.testing.assert_array_equal(first, again)
     assert (again >= 0).sum() > 150 and (again == -1).sum() > 20
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_bounded_cache_keeps_the_cells_under_the_particles_and_recasts_the_rest(
+    room, monkeypatch, compiled
+):
+    # A bound of 1,100 rows: fill 1,500 distinct cells, trim to those under 30 particles; the
+    # kept rows are still the exact casts of their own cells, the dropped ones cast again.
+    if compiled and not _kernels.available:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(panorama._kernels, "available", compiled)
+    bins = 36
+    cache = PanoramaCache(room, bins=bins, max_range=12.0, max_bytes=1100 * 3 * bins)
+    free = room.free_cells()
+    rng = np.random.default_rng(4)
+    cells = free[rng.choice(len(free), 1500, replace=False)]
+    xy = room.cell_to_world(cells)
+    cache.slots(xy[:1000])
+    assert cache.trim(xy) == 0  # 1,024 rows allocated: within the bound
+    cache.slots(xy[1000:])
+    assert cache.row_bytes > cache.max_bytes  # one evaluation may pass the bound
+    particles = xy[rng.choice(1500, 30, replace=False)]
+    assert cache.trim(particles) == 1500 - 30
+    assert cache.cells_filled == 30 and cache.cells_dropped == 1470
+    assert cache.row_bytes <= cache.max_bytes
+    assert cache.trim(particles) == 0  # nothing new cast: nothing to do
+    angles = np.broadcast_to(np.arange(bins) * 2 * np.pi / bins, (1500, bins))
+    before = cache.rays_cast
+    slots = cache.slots(xy)  # the kept cells are not cast again, the dropped ones are
+    assert cache.rays_cast - before == 1470 * bins
+    ref_range, ref_material = _reference(room, cells, bins, 12.0)
+    np.testing.assert_array_equal(cache.gather_material(slots[:, None], angles), ref_material)
+    np.testing.assert_allclose(cache.gather_range(slots[:, None], angles), ref_range, atol=6e-4)
+
+
+def test_cache_bound_must_hold_a_row(room):
+    with pytest.raises(ValueError, match="max_bytes"):
+        PanoramaCache(room, bins=360, max_bytes=100)
+    assert PanoramaCache(room, bins=360).trim(np.zeros((3, 2))) == 0  # unbounded
