@@ -141,6 +141,12 @@ class BusConfig:
             "scouting/multicast/enabled": self.multicast_scouting,
             # open() waits scouting/delay (500 ms) for multicast replies: pointless when off
             **({} if self.multicast_scouting else {"scouting/delay": 0}),
+            # Zenoh 1.x gives every session a 16 MiB shared-memory pool for large messages
+            # between processes of one host, which each mapping process keeps resident: 38 MB
+            # of the localiser's 267 MB, for no latency gain on loopback (scan to pose p50/p99
+            # 16.7-19.5/23.5-25.2 ms without against 15.4-18.4/24.8-26.8 ms with; benchmarks/
+            # reports/2026-12-18-bench-speed.md). Off unless ``options`` turn it on.
+            "transport/shared_memory/enabled": False,
             **self.options,
         }
         for path, value in entries.items():

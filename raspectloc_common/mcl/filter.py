@@ -149,8 +149,10 @@ class MaterialMcl:
         )
         self.material_model = self._material_model() if params.uses_material else None
         self.odometry = OdometryBuffer(params.odometry_buffer_s)
-        self._free_cells = grid_map.free_cells()
-        if self._free_cells.shape[0] == 0:
+        # The free cells by linear index (row * W + col, row-major as free_cells() lists them),
+        # int32: a quarter of free_cells()'s (K, 2) int64, 8.7 of 11.6 MB on CVSSP.
+        self._free_linear = np.flatnonzero(grid_map.free).astype(np.int32)
+        if self._free_linear.size == 0:
             raise ValueError(f"map {grid_map.source}: has no free cell to put particles in")
         self.poses = np.empty((0, 3))
         self.log_weights = np.empty(0)
@@ -176,7 +178,7 @@ class MaterialMcl:
         library = self.preprocessor.apply(np.array(self.map.spectra[:1]))  # writable, as scans are
         if self.params.uses_material:
             self.similarity.likelihood(library, validate=False)
-        cell = self.map.cell_to_world(self._free_cells[:1])[0]
+        cell = self.map.cell_to_world(self._free_cells_at(np.array([0])))[0]
         poses = np.array([[cell[0], cell[1], 0.0], [cell[0], cell[1], 1.0]])
         m = self.similarity.m
         for motion in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
@@ -229,8 +231,13 @@ class MaterialMcl:
         self._last_odom = None
         self._log_w_slow = self._log_w_fast = None
 
+    def _free_cells_at(self, index: np.ndarray) -> np.ndarray:
+        """(K, 2) int64 (col, row): the free cells number ``index`` in row-major order."""
+        linear = self._free_linear[index].astype(np.int64)
+        return np.column_stack([linear % self.map.width, linear // self.map.width])
+
     def _uniform_free(self, n: int) -> np.ndarray:
-        cells = self._free_cells[self.rng.integers(0, self._free_cells.shape[0], n)]
+        cells = self._free_cells_at(self.rng.integers(0, self._free_linear.size, n))
         xy = self.map.cell_to_world(cells) + (self.rng.random((n, 2)) - 0.5) * self.map.resolution
         yaw = self.rng.uniform(-np.pi, np.pi, n)
         return np.column_stack([xy, yaw])

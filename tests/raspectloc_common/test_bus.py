@@ -441,3 +441,42 @@ def test_loop_watchdog_rejects_bad_settings(hub, stall_s, check_s, pattern):
     with pytest.raises(ValueError, match=pattern):
         hub.loop_watchdog("probe", stall_s, check_s)
     assert hub._handles == []
+
+
+_SHM_PROBE = """
+import sys, time, zenoh
+from raspectloc_common.bus import BusConfig
+port, enable = sys.argv[1], sys.argv[2] == "on"
+options = {"transport/shared_memory/enabled": True} if enable else {}
+endpoint = f"tcp/127.0.0.1:{port}"
+router = zenoh.open(BusConfig(mode="router", listen=(endpoint,), options=options).zenoh_config())
+a, b = (zenoh.open(BusConfig(mode="client", connect=(endpoint,), options=options).zenoh_config())
+        for _ in range(2))
+got = []
+sub = b.declare_subscriber("shmprobe/x", lambda s: got.append(len(s.payload.to_bytes())))
+deadline = time.monotonic() + 10
+while not got and time.monotonic() < deadline:
+    a.put("shmprobe/x", bytes(200_000))  # far above zenoh's 3 kB shared-memory threshold
+    time.sleep(0.05)
+maps = open("/proc/self/maps").read()
+print(got[:1], sum(".zenoh" in line for line in maps.splitlines()))
+for s in (a, b, router):
+    s.close()
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs Linux /proc")
+def test_sessions_map_no_shared_memory_pool_unless_options_ask():
+    # Zenoh's own transport on a large message: no /dev/shm pool mapped by default (it kept
+    # 38 MB resident in the localiser); a deployment's options can still turn it on.
+    import subprocess
+    import sys
+
+    counts = {}
+    for mode in ("off", "on"):
+        out = subprocess.run([sys.executable, "-c", _SHM_PROBE, str(free_port()), mode],
+                             capture_output=True, text=True, timeout=60, check=True)  # fmt: skip
+        received, mapped = out.stdout.split("]")
+        assert received == "[200000", out.stdout
+        counts[mode] = int(mapped)
+    assert counts["off"] == 0 and counts["on"] > 0, counts
