@@ -111,10 +111,14 @@ class OdometryFeeder:
         self._spike: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._streak: list[float] = []  # stamps of consecutive time-rejected samples
         self._last_fed = -np.inf
+        # The newest two accepted samples of the current time line (stamp, corrected pose):
+        # what an extrapolation to a scan's last reading follows.
+        self._recent: list[tuple[float, tuple[float, float, float]]] = []
         self.rebased = False
         self.counts = dict.fromkeys(
             ("received", "rejected_order", "rejected_time_jump", "rejected_invalid",
-             "rejected_implausible", "jumps", "spikes", "rebases"), 0)  # fmt: skip
+             "rejected_implausible", "jumps", "spikes", "rebases", "extrapolated",
+             "superseded"), 0)  # fmt: skip
 
     @property
     def received(self) -> int:
@@ -209,6 +213,7 @@ class OdometryFeeder:
         self._spike = None
         self._stamps.clear()
         self._poses.clear()
+        self._recent.clear()
         self._last_fed = -np.inf
         return True
 
@@ -226,6 +231,7 @@ class OdometryFeeder:
     def _accept(self, stamp_s, pose, raw, arrival_s) -> None:
         self._stamps.append(stamp_s)
         self._poses.append(pose)
+        self._recent = [*self._recent[-1:], (stamp_s, pose)]
         self._newest = stamp_s
         self._newest_arrival = arrival_s
         self._newest_raw = raw
@@ -253,28 +259,52 @@ class OdometryFeeder:
     def pending(self) -> int:
         return len(self._stamps)
 
-    def ready_for(self, t_end: float, exact: bool = True) -> bool:
+    def ready_for(self, t_end: float, exact: bool = True, extrapolate_s: float = 0.0) -> bool:
         """Whether a scan ending at ``t_end`` [s] can be processed.
 
         exact : wait for a sample newer than ``t_end`` (the offline runner's chunks, needed
         for bit-exact equality; costs one odometry period of latency); otherwise a sample at
-        ``t_end`` itself is enough.
+        ``t_end`` itself is enough, or (``extrapolate_s`` > 0) a newest sample at most that
+        much older than ``t_end`` with one before it, which ``feed`` then extrapolates.
         """
-        return self._newest > t_end or (not exact and self._newest == t_end)
+        if self._newest > t_end or (not exact and self._newest == t_end):
+            return True
+        return not exact and self._extrapolates_to(t_end, extrapolate_s)
 
-    def feed(self, engine: MaterialMcl, t_end: float) -> int:
-        """Give ``engine`` the samples up to ``t_end`` [s] plus the first one after it.
+    def _extrapolates_to(self, t_end: float, extrapolate_s: float) -> bool:
+        return len(self._recent) == 2 and 0.0 < t_end - self._newest <= extrapolate_s
+
+    def feed(self, engine: MaterialMcl, t_end: float, extrapolate_s: float = 0.0) -> int:
+        """Give ``engine`` the samples up to ``t_end`` [s] plus the first one after it; with
+        ``extrapolate_s`` and no sample at or after ``t_end`` yet (``ready_for``), every sample
+        and then one at ``t_end`` itself, extrapolated from the newest two at their velocity
+        (counted ``extrapolated``). A sample arriving later with a stamp not past that one is
+        dropped (``superseded``): the engine's odometry must keep increasing.
 
         Returns the number of samples fed (0 when the last chunk already reached past t_end).
         """
-        if self._last_fed > t_end or not self._stamps:
-            return 0
-        k = int(np.searchsorted(np.asarray(self._stamps), t_end, side="right"))
-        upto = min(k + 1, len(self._stamps))
-        engine.add_odometry(np.asarray(self._stamps[:upto]), np.asarray(self._poses[:upto]))
-        self._last_fed = self._stamps[upto - 1]
-        del self._stamps[:upto], self._poses[:upto]
-        return upto
+        while self._stamps and self._stamps[0] <= self._last_fed:
+            del self._stamps[0], self._poses[0]
+            self.counts["superseded"] += 1
+        fed = 0
+        if self._last_fed <= t_end and self._stamps:
+            k = int(np.searchsorted(np.asarray(self._stamps), t_end, side="right"))
+            fed = min(k + 1, len(self._stamps))
+            engine.add_odometry(np.asarray(self._stamps[:fed]), np.asarray(self._poses[:fed]))
+            self._last_fed = self._stamps[fed - 1]
+            del self._stamps[:fed], self._poses[:fed]
+        if self._last_fed < t_end and self._extrapolates_to(t_end, extrapolate_s):
+            (t0, p0), (t1, p1) = self._recent
+            # Constant velocity over the last step; yaw along its short way round (the engine
+            # unwraps yaw against the sample before, so the wrapped sum is enough).
+            f = (t_end - t1) / (t1 - t0)
+            turn = float(wrap_angle(p1[2] - p0[2]))
+            pose = (p1[0] + f * (p1[0] - p0[0]), p1[1] + f * (p1[1] - p0[1]), p1[2] + f * turn)
+            engine.add_odometry(np.array([t_end]), np.array([pose]))
+            self._last_fed = t_end
+            self.counts["extrapolated"] += 1
+            fed += 1
+        return fed
 
 
 class ScanRing:

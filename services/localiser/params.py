@@ -90,6 +90,13 @@ class LocaliserParams:
     offline == distributed runs. Off: a sample at the scan's last reading is enough."""
     odometry_timeout_s: float = 1.0
     """How long a scan waits for odometry past its last reading before it is dropped [s]."""
+    odometry_extrapolate_s: float = 0.0
+    """Off lock-step: a scan whose last reading is at most this much newer than the newest
+    odometry sample is processed at once, the odometry extrapolated to that reading at the last
+    two samples' velocity, instead of waiting for the next sample (half an odometry period on
+    average, up to a whole one) [s]. 0: always wait. Set it to about one odometry period (0.02
+    s at 50 Hz) for the lowest latency; the pose then carries the extrapolation's error (the
+    acceleration over that time: 0.1 mm at 0.5 m/s^2 over 20 ms)."""
     converged_std_m: float = 0.3
     """Converged (the pose's flag, saving the pose, the status) needs the heaviest particle
     cluster's position std below this [m], and also converged_min_weight and
@@ -150,6 +157,10 @@ class LocaliserParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {value}")
+        if not (math.isfinite(self.odometry_extrapolate_s) and self.odometry_extrapolate_s >= 0):
+            raise ValueError(
+                f"odometry_extrapolate_s: must be finite and >= 0, got {self.odometry_extrapolate_s}"
+            )
         if not (math.isfinite(self.max_scan_age_s) and self.max_scan_age_s >= 0):
             raise ValueError(f"max_scan_age_s: must be >= 0, got {self.max_scan_age_s}")
         if self.odometry_rebase_after < 0:

@@ -27,7 +27,10 @@ the Diagnostics on ``loc/diagnostics`` (and in ``srv/loc/status``):
   than ``max_scan_age_s`` before the newest odometry (a backlog after a partition; not in
   lock-step, which processes every scan) -> ``scans_rejected_stale``. A scan within the
   tolerance waits up to ``odometry_timeout_s`` for odometry past its last reading, else
-  ``scans_dropped_odometry``. A full ring drops the oldest scan: ``scans_dropped_ring``.
+  ``scans_dropped_odometry``; off lock-step, with ``odometry_extrapolate_s``, a scan ending at
+  most that long after the newest odometry does not wait: the odometry is extrapolated to its
+  last reading (``odometry_extrapolated``; a sample arriving later that is not past the
+  extrapolated one is dropped: ``odometry_superseded``). A full ring drops the oldest scan: ``scans_dropped_ring``.
   ``scans_dropped`` is the sum of all of these.
 - Odometry (``feeder.OdometryFeeder``): a stamp not newer than the newest ->
   ``odometry_rejected_order``; a stamp further ahead than the local clock allows ->
@@ -465,13 +468,14 @@ class LocaliserService:
         t_end = ns_to_s(stamp_ns)
         deadline = time.monotonic() + self.params.odometry_timeout_s
         exact = self.params.lockstep
-        while not self.feeder.ready_for(t_end, exact) and not stop.is_set():
+        ahead = 0.0 if exact else self.params.odometry_extrapolate_s
+        while not self.feeder.ready_for(t_end, exact, ahead) and not stop.is_set():
             if time.monotonic() >= deadline:
                 break
             self._tick()
             self._drain_commands()
             self._drain_odometry(timeout=_POLL_S, bus=bus)
-        self.feeder.feed(self.engine, t_end)
+        self.feeder.feed(self.engine, t_end, ahead)
         self._drain_lidar()
         scan = engine_scan(msg, self.map.axis)
         if not self.engine.odometry.covers(scan.stamps):

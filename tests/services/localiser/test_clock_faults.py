@@ -365,3 +365,36 @@ def test_a_pose_saved_after_an_odometry_jump_resumes_in_the_right_place(built, t
     h2.run([first, first + 1], offset=origin)
     assert h2.counter("updates") >= 1 and h2.bus.poses
     assert h2.error_m() < 0.3, h2.error_m()
+
+
+@pytest.mark.parametrize("extrapolate_s", [0.0, 0.05])
+def test_a_scan_just_past_the_odometry_waits_or_is_extrapolated(built, tmp_path, extrapolate_s):
+    # The odometry stops before the scan's last reading (its next sample is still on the
+    # way): without extrapolation the scan waits odometry_timeout_s and is dropped; with it,
+    # the scan is processed at once and the pose stays on the truth.
+    h = Harness(built, tmp_path, odometry_extrapolate_s=extrapolate_s)
+    h.run(range(0, 6))
+    i = 6
+    t_end = h.scenario.schedule.stamps[i].max()
+    odom = h.scenario.odometry
+    while odom.stamps[h.next_odom] < t_end:
+        h.odometry(h.next_odom)
+        h.next_odom += 1
+    gap = t_end - odom.stamps[h.next_odom - 1]
+    assert 0 < gap <= 0.05
+    updates = lambda: sum(p.from_update for p in h.bus.poses)  # noqa: E731
+    before = updates()
+    started = time.monotonic()
+    h.deliver(h.scan_msg(i))
+    waited = time.monotonic() - started
+    if extrapolate_s:
+        assert waited < 0.2 and updates() == before + 1  # odometry_timeout_s is 0.3
+        assert h.counter("odometry_extrapolated") == 1 and h.error_m() < 0.1
+        h.run(range(7, 12))  # the odometry after it: the sample at the scan's stamp, if any,
+        assert h.counter("scans_processed") >= 10 and h.error_m() < 0.1  # dropped
+        assert h.counter("scans_dropped") == 0
+    else:
+        assert waited >= 0.3 and updates() == before
+        assert h.counter("scans_dropped_odometry") == 1
+        assert h.counter("odometry_extrapolated") == 0
+    assert h.all_finite()

@@ -112,3 +112,67 @@ def test_scan_ring_drops_the_oldest_and_counts():
     first, second = ring.get(0.0), ring.get(0.0)
     assert first[0] is scans[1] and second[0] is scans[2] and first[1] <= second[1]
     assert ring.get(0.01) is None
+
+
+class _Buffered:
+    """The engine's own odometry buffer behind add_odometry (it refuses stamps that do not
+    increase)."""
+
+    def __init__(self) -> None:
+        from raspectloc_common.mcl.odometry_buffer import OdometryBuffer
+
+        self.odometry = OdometryBuffer(60.0)
+        self.chunks: list[np.ndarray] = []
+
+    def add_odometry(self, stamps, poses) -> None:
+        self.odometry.add(stamps, poses)
+        self.chunks.append(np.array(stamps))
+
+
+def test_extrapolation_follows_the_last_step_and_later_samples_stay_increasing():
+    # Constant velocity 0.5 m/s along x with a turn through +-pi: the extrapolated sample lies
+    # on the line, the late sample at its stamp is dropped, the next one fed as usual.
+    feeder, engine = OdometryFeeder(), _Buffered()
+    for k in range(3):
+        feeder.push(0.02 * k, (0.01 * k, -2.0, np.pi - 0.05 + 0.04 * k))
+    assert not feeder.ready_for(0.05, exact=False)
+    assert not feeder.ready_for(0.05, exact=False, extrapolate_s=0.005)  # 10 ms ahead
+    assert not feeder.ready_for(0.05, exact=True, extrapolate_s=0.02)  # lock-step waits
+    assert feeder.ready_for(0.05, exact=False, extrapolate_s=0.02)
+    assert feeder.feed(engine, 0.05, extrapolate_s=0.02) == 4
+    assert feeder.counts["extrapolated"] == 1
+    np.testing.assert_array_equal(engine.chunks[-1], [0.05])
+    pose = engine.odometry.at([0.05])[0]
+    np.testing.assert_allclose(pose[:2], [0.025, -2.0], atol=1e-12)
+    assert pose[2] == pytest.approx(float(np.angle(np.exp(1j * (np.pi - 0.05 + 0.1)))), abs=1e-12)
+    feeder.push(0.05, (0.025, -2.0, 0.0))  # in flight while the scan went ahead: superseded
+    feeder.push(0.06, (0.03, -2.0, np.pi - 0.05 + 0.12))
+    assert feeder.ready_for(0.055) and feeder.feed(engine, 0.055, extrapolate_s=0.02) == 1
+    assert feeder.counts["superseded"] == 1
+    np.testing.assert_array_equal(engine.chunks[-1], [0.06])
+    assert engine.odometry.covers(np.array([0.0, 0.06]))
+
+
+def test_extrapolation_needs_two_samples_of_the_current_time_line():
+    feeder, engine = OdometryFeeder(), _Buffered()
+    feeder.push(1.0, (0.0, 0.0, 0.0))
+    assert not feeder.ready_for(1.01, exact=False, extrapolate_s=0.05)
+    assert feeder.feed(engine, 1.01, extrapolate_s=0.05) == 1  # the one sample, nothing made up
+    assert feeder.counts["extrapolated"] == 0
+    feeder.push(1.02, (0.01, 0.0, 0.0))
+    assert feeder.ready_for(1.03, exact=False, extrapolate_s=0.05)
+    assert not feeder.ready_for(1.08, exact=False, extrapolate_s=0.05)  # beyond the horizon
+
+
+def test_a_rebased_time_line_does_not_extrapolate_from_the_old_one():
+    from services.localiser.feeder import OdometryPolicy
+
+    feeder = OdometryFeeder(OdometryPolicy(rebase_after=3))
+    for k in range(3):
+        feeder.push(100.0 + 0.02 * k, (0.02 * k, 0.0, 0.0), arrival_s=float(k))
+    for k in range(3):  # the clock stepped back to 0: rejected twice, then a new time line
+        feeder.push(0.02 * k, (1.0, 0.0, 0.0), arrival_s=3.0 + k)
+    assert feeder.rebased and feeder.counts["rebases"] == 1
+    assert not feeder.ready_for(0.05, exact=False, extrapolate_s=0.05)  # one sample on it
+    feeder.push(0.06, (1.0, 0.0, 0.0), arrival_s=6.0)
+    assert feeder.ready_for(0.07, exact=False, extrapolate_s=0.05)
