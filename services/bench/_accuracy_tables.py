@@ -30,8 +30,10 @@ def weight_name(eps_range: float, eps_material: float) -> str:
 
 COMBINED = weight_name(0.5, 0.5)
 MATERIALS = "materials/modl2"
+SUM_OF_CUBES = "materials/modl2 sum-of-cubes"
 BASELINES = ((RANGE_ONLY, "range only (AMCL)"), (COMBINED, "combined 0.5/0.5 (Mod.L2)"),
-             (MATERIALS, "materials only (Mod.L2)"))  # fmt: skip
+             (MATERIALS, "materials only (Mod.L2)"),
+             (SUM_OF_CUBES, "materials only (Mod.L2), AMCL's sum of cubes"))  # fmt: skip
 
 # ATE RMSE [m] the paper reports on this floor (dataset README); nothing else is in our
 # reference data. "combined" is given without its weights: it is set beside 0.5/0.5.
@@ -257,8 +259,9 @@ def make_plots(rows: list[Row], report: Path, presets: Sequence[str]) -> list[Pa
 
 
 def _label(name: str) -> str:
-    if name.startswith("materials/"):
-        return f"materials only, {FUNCTION_NAMES[name.split('/')[1]]}"
+    function = name.removeprefix("materials/")
+    if function in FUNCTION_NAMES:
+        return f"materials only, {FUNCTION_NAMES[function]}"
     return dict(BASELINES).get(name, name)
 
 

@@ -6,7 +6,9 @@ with the `paper` and `cluttered` presets, runs the offline engine (the code behi
 and tabulates, per tour, the median over seeds (min-max):
   - per similarity function, materials only: ATE and RPE statistics;
   - weight configurations eps_R / eps_m (ranges simulated): ATE;
-  - baselines: range only (AMCL), combined 0.5/0.5, materials only (Mod.L2).
+  - baselines: range only (AMCL), combined 0.5/0.5, materials only (Mod.L2), and materials
+    only with AMCL's (and the original RaSpectLoc's) sum-of-cubes combination of readings.
+``--presets probe36`` adds the rotating 36-reading probe.
 
 Each (preset, tour, seed, ranges simulated) scenario is built once per job and every
 configuration that shares it runs on it. Raw results (one JSON line per run, per-update errors
@@ -26,11 +28,19 @@ from typing import Any, TextIO
 
 from raspectloc_common.errors import ConfigError
 from services.bench import _accuracy_tables as tables
-from services.bench._accuracy_tables import COMBINED, FUNCTIONS, RANGE_ONLY, WEIGHTS, weight_name
+from services.bench._accuracy_tables import (
+    COMBINED,
+    FUNCTIONS,
+    RANGE_ONLY,
+    SUM_OF_CUBES,
+    WEIGHTS,
+    weight_name,
+)
 from services.bench._pool import run_jobs
 from services.bench.report import Report, command_from_args, default_report_path, source_commit
 
-PRESETS = ("paper", "cluttered")
+PRESETS = ("paper", "cluttered", "probe36")
+DEFAULT_PRESETS = ("paper", "cluttered")
 TOURS = (0, 1, 2)
 SIGMA = (2.0, 2.0, 2.0)
 OPTIONS = ("dataset", "tours", "seeds", "presets", "functions", "particles", "duration_s",
@@ -45,6 +55,8 @@ class RunConfig:
     function: str = "modl2"
     eps_range: float = 0.0
     eps_material: float = 1.0
+    combination: str | None = None
+    """FilterParams.combination; None: the default (the tempered product)."""
 
     @property
     def with_ranges(self) -> bool:
@@ -52,14 +64,17 @@ class RunConfig:
 
     def overrides(self) -> dict[str, Any]:
         """FilterParams overrides."""
-        return {"function": self.function, "eps_range": self.eps_range,
-                "eps_material": self.eps_material}  # fmt: skip
+        out = {"function": self.function, "eps_range": self.eps_range,
+               "eps_material": self.eps_material}  # fmt: skip
+        return out if self.combination is None else {**out, "combination": self.combination}
 
 
 def run_configs(functions: tuple[str, ...] = FUNCTIONS, weights: bool = True) -> list[RunConfig]:
-    """Materials only per function; then (``weights``) the weight pairs and range only."""
+    """Materials only per function; then (``weights``) Mod.L2 with the sum of cubes, the
+    weight pairs and range only."""
     out = [RunConfig(f"materials/{f}", f) for f in functions]
     if weights:
+        out.append(RunConfig(SUM_OF_CUBES, "modl2", combination="sum_of_cubes"))
         out += [RunConfig(weight_name(r, m), "modl2", r, m) for r, m in WEIGHTS]
         out.append(RunConfig(RANGE_ONLY, "modl2", 1.0, 0.0))
     return out
@@ -239,7 +254,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tours", type=int, nargs="+", default=list(TOURS), help="tours 0-2")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
                         help="seeds (medians over these; at least 3 for the published report)")  # fmt: skip
-    parser.add_argument("--presets", nargs="+", choices=PRESETS, default=list(PRESETS))
+    parser.add_argument("--presets", nargs="+", choices=PRESETS, default=list(DEFAULT_PRESETS),
+                        help="simulation presets (probe36: the rotating 36-reading probe; "
+                             "default: paper cluttered)")  # fmt: skip
     parser.add_argument("--functions", nargs="+", choices=FUNCTIONS, default=list(FUNCTIONS),
                         help="similarity functions of the materials-only table")  # fmt: skip
     parser.add_argument("--particles", type=int, default=1000)
@@ -248,7 +265,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weight-tours", type=int, nargs="+", default=None,
                         help="tours of the weight sweep (default: all --tours); the baselines run on every tour")  # fmt: skip
     parser.add_argument("--no-weights", action="store_true",
-                        help="skip the weight configurations and range only (no ranges simulated)")  # fmt: skip
+                        help="skip the weight configurations, range only and the sum-of-cubes "
+                             "baseline (no ranges simulated)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--no-plots", action="store_true", help="write no PNG figures")
     parser.add_argument("--report", type=Path, default=None,

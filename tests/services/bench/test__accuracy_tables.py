@@ -41,11 +41,13 @@ def test_function_tables_give_median_and_spread_beside_the_paper(rows):
 
 def test_weight_and_baseline_tables(rows):
     weights = "\n".join(tables.weight_table(rows, "paper"))
-    assert "| 0.5/0.5 | 0.1600 (0.0800-0.2400) | 0.18 |" in weights  # configuration 7
-    assert "| 0.2/0.8 | 0.1200 (0.0600-0.1800) | n/a |" in weights
+    assert "| 0.5/0.5 | 0.1800 (0.0900-0.2700) | 0.18 |" in weights  # configuration 8
+    assert "| 0.2/0.8 | 0.1400 (0.0700-0.2100) | n/a |" in weights
     base = "\n".join(tables.baseline_tables(rows, "paper"))
-    assert "| range only (AMCL) | 0.2200 (0.1100-0.3300) | 0.24 |" in base  # configuration 10
+    assert "| range only (AMCL) | 0.2400 (0.1200-0.3600) | 0.24 |" in base  # configuration 11
     assert "| materials only (Mod.L2) | 0.0200 (0.0100-0.0300) | 0.14 |" in base
+    # configuration 5: Mod.L2 with the sum of cubes, no paper figure for it
+    assert "| materials only (Mod.L2), AMCL's sum of cubes | 0.1200 (0.0600-0.1800) | n/a |" in base
     assert "| materials only (Mod.L2) | 0.0100 (0.0050-0.0150) |" in base  # aligned
 
 

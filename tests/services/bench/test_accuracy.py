@@ -10,7 +10,7 @@ from services.bench import accuracy
 def test_run_configs():
     names = [c.name for c in accuracy.run_configs()]
     assert names[:5] == [f"materials/{f}" for f in ("modl2", "sam", "kl", "wasserstein", "slk")]
-    assert names[5:] == ["weights 0.2/0.8", "weights 0.4/0.6", "weights 0.5/0.5",
+    assert names[5:] == ["materials/modl2 sum-of-cubes", "weights 0.2/0.8", "weights 0.4/0.6", "weights 0.5/0.5",
                          "weights 0.6/0.4", "weights 0.8/0.2", "range only (AMCL)"]  # fmt: skip
     assert [c.name for c in accuracy.run_configs(("kl",), weights=False)] == ["materials/kl"]
     assert not accuracy.run_configs()[0].with_ranges and accuracy.run_configs()[-1].with_ranges
@@ -24,7 +24,12 @@ def test_plan_jobs_shares_scenarios_and_keeps_baselines_on_every_tour():
     by_key = {(j.tour, j.seed, j.configs[0].with_ranges): [c.name for c in j.configs] for j in jobs}
     assert by_key[(0, 0, True)] == [c.name for c in configs if c.with_ranges]
     assert by_key[(1, 1, True)] == ["weights 0.5/0.5", "range only (AMCL)"]
-    assert by_key[(1, 0, False)] == ["materials/modl2", "materials/sam"]
+    assert by_key[(1, 0, False)] == ["materials/modl2", "materials/sam",
+                                     "materials/modl2 sum-of-cubes"]  # fmt: skip
+    soc = next(c for c in configs if c.name == "materials/modl2 sum-of-cubes")
+    assert soc.overrides() == {"function": "modl2", "eps_range": 0.0, "eps_material": 1.0,
+                               "combination": "sum_of_cubes"}  # fmt: skip
+    assert "combination" not in configs[0].overrides()
     costs = [j.cost for j in jobs]
     assert costs == sorted(costs, reverse=True)
 
@@ -58,7 +63,7 @@ def test_accuracy_end_to_end(cvssp_dataset, tmp_path, capsys):
             "--duration-s", "12", "--workers", "1", "--report", str(report)]  # fmt: skip
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    assert re.search(r"\[2/2\] paper tour 0 seed 0 no ranges \(1 runs\): .* ETA", err)
+    assert re.search(r"\[2/2\] paper tour 0 seed 0 no ranges \(2 runs\): .* ETA", err)
     rows = [json.loads(line) for line in report.with_suffix(".jsonl").read_text().splitlines()]
     assert [r["config"] for r in rows] == [c.name for c in accuracy.run_configs(("modl2",))]
     assert sorted(p.name for p in tmp_path.glob("acc.jsonl*")) == ["acc.jsonl"]  # partial gone
@@ -71,6 +76,9 @@ def test_accuracy_end_to_end(cvssp_dataset, tmp_path, capsys):
     assert f"| 0.8/0.2 | {by['weights 0.8/0.2']['ate']['rmse']:.4f} | n/a |" in text
     amcl = by["range only (AMCL)"]["ate"]["rmse"]
     assert f"| range only (AMCL) | {amcl:.4f} | 0.24 |" in text
+    cubes = by["materials/modl2 sum-of-cubes"]["ate"]["rmse"]
+    assert f"| materials only (Mod.L2), AMCL's sum of cubes | {cubes:.4f} | n/a |" in text
+    assert by["materials/modl2 sum-of-cubes"]["errors"] != m["errors"]  # it ran its own filter
     assert len(m["t"]) == len(m["errors"]) == m["ate"]["count"]
     for suffix in ("ate-vs-time", "error-over-tour", "convergence", "weights"):
         png = tmp_path / f"acc-{suffix}.png"
