@@ -70,11 +70,12 @@ class RunConfig:
 
 
 def run_configs(functions: tuple[str, ...] = FUNCTIONS, weights: bool = True) -> list[RunConfig]:
-    """Materials only per function; then (``weights``) Mod.L2 with the sum of cubes, the
-    weight pairs and range only."""
+    """Materials only per function, with Mod.L2 (when among them) also with the sum of
+    cubes; then (``weights``) the weight pairs and range only."""
     out = [RunConfig(f"materials/{f}", f) for f in functions]
-    if weights:
+    if "modl2" in functions:
         out.append(RunConfig(SUM_OF_CUBES, "modl2", combination="sum_of_cubes"))
+    if weights:
         out += [RunConfig(weight_name(r, m), "modl2", r, m) for r, m in WEIGHTS]
         out.append(RunConfig(RANGE_ONLY, "modl2", 1.0, 0.0))
     return out
@@ -265,8 +266,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weight-tours", type=int, nargs="+", default=None,
                         help="tours of the weight sweep (default: all --tours); the baselines run on every tour")  # fmt: skip
     parser.add_argument("--no-weights", action="store_true",
-                        help="skip the weight configurations, range only and the sum-of-cubes "
-                             "baseline (no ranges simulated)")  # fmt: skip
+                        help="skip the weight configurations and range only (no ranges simulated)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--no-plots", action="store_true", help="write no PNG figures")
     parser.add_argument("--report", type=Path, default=None,

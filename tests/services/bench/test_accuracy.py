@@ -13,6 +13,8 @@ def test_run_configs():
     assert names[5:] == ["materials/modl2 sum-of-cubes", "weights 0.2/0.8", "weights 0.4/0.6", "weights 0.5/0.5",
                          "weights 0.6/0.4", "weights 0.8/0.2", "range only (AMCL)"]  # fmt: skip
     assert [c.name for c in accuracy.run_configs(("kl",), weights=False)] == ["materials/kl"]
+    assert [c.name for c in accuracy.run_configs(("modl2",), weights=False)] == [
+        "materials/modl2", "materials/modl2 sum-of-cubes"]  # fmt: skip
     assert not accuracy.run_configs()[0].with_ranges and accuracy.run_configs()[-1].with_ranges
 
 
