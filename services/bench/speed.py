@@ -47,7 +47,8 @@ BEARING_PRESETS = {361: "paper", 36: "probe36", 20: "field"}
 SKIPPED_UPDATES = 5  # annealing of the first update and the panorama cache filling
 REPO = Path(__file__).resolve().parents[2]
 OPTIONS = ("dataset", "functions", "repeats", "particles", "duration_s", "latency_particles",
-           "latency_bearings", "latency_scans", "distributed_particles", "distributed_speed",
+           "latency_bearings", "latency_scans", "distributed_particles", "distributed_maps",
+           "distributed_speed",
            "no_distributed", "no_plots", "report")  # fmt: skip
 
 
@@ -148,14 +149,29 @@ def latency_rows(grid_map: Any, truth: Any, particles: list[int], bearings: list
     return rows
 
 
-def distributed_run(particles: int, work: Path, speed: float) -> dict[str, Any]:
-    """deploy/sim.yaml (no viewer) at ``speed`` with ``particles``; latency from its recording."""
+def distributed_run(
+    particles: int, work: Path, speed: float, cvssp: tuple[Path, Path] | None = None
+) -> dict[str, Any]:
+    """deploy/sim.yaml (no viewer) at ``speed`` with ``particles``; latency from its recording.
+
+    ``cvssp``: (imported map folder, TUM route) to run on the CVSSP floor instead of the
+    hotel, the localiser started about the route's first pose (sigma 0.5 m / 0.5 m / 0.5 rad;
+    a global start on that floor needs far more than 1,000 particles).
+    """
     from raspectloc_common.run_summary import summarise
+    from raspectloc_common.trajectory import read_tum
     from services.supervisor.local import local_sim_deployment, write_deployment
 
     data, _ = local_sim_deployment(f"benchspeed{particles}", viewer=False, speed=speed)
-    data["services"]["localiser"]["config"].setdefault("filter", {})["particles"] = particles
-    run_dir = work / f"p{particles}"
+    loc = data["services"]["localiser"]["config"]
+    loc.setdefault("filter", {})["particles"] = particles
+    if cvssp is not None:
+        map_dir, route = cvssp
+        data["scenario"]["map"], data["scenario"]["route"] = str(map_dir), {"tum": str(route)}
+        start = read_tum(route).poses[0]
+        loc["initial"] = {"mode": "gaussian", "pose": [float(v) for v in start],
+                          "sigma": [0.5, 0.5, 0.5]}  # fmt: skip
+    run_dir = work / f"{'cvssp' if cvssp else 'hotel'}-p{particles}"
     run_dir.mkdir(parents=True)
     path = write_deployment(data, run_dir / "deployment.yaml")
     start = time.perf_counter()
@@ -168,7 +184,8 @@ def distributed_run(particles: int, work: Path, speed: float) -> dict[str, Any]:
     lat = summary.latency_s * 1e3
     steady = lat[1:]  # the first update brings the global start in by tempering: listed apart
     d = summary.diagnostics
-    return {"kind": "distributed", "particles": particles, "updates": int(lat.size),
+    return {"kind": "distributed", "map": "cvssp" if cvssp else "hotel", "particles": particles,
+            "updates": int(lat.size),
             "first_ms": float(lat[0]), "p50_ms": float(np.percentile(steady, 50)),
             "p90_ms": float(np.percentile(steady, 90)), "p99_ms": float(np.percentile(steady, 99)),
             "max_ms": float(steady.max()), "memory_mb": d.get("memory_peak_mb"),
@@ -193,6 +210,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency-scans", type=int, default=40,
                         help=f"scans timed per latency row (the first {SKIPPED_UPDATES} not counted)")  # fmt: skip
     parser.add_argument("--distributed-particles", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--distributed-maps", nargs="+", choices=["hotel", "cvssp"],
+                        default=["hotel", "cvssp"],
+                        help="floors of the distributed runs: hotel (deploy/sim.yaml as shipped) "
+                             "and cvssp (the imported CVSSP map along the first 60 s of tour 0)")  # fmt: skip
     parser.add_argument("--distributed-speed", type=float, default=1.0,
                         help="sim time per wall time of the distributed runs (1: real time)")  # fmt: skip
     parser.add_argument("--no-distributed", action="store_true", help="skip the distributed runs")
@@ -225,7 +246,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from raspectloc_common.cvssp import import_cvssp
-    from raspectloc_common.trajectory import read_tum
+    from raspectloc_common.trajectory import read_tum, write_tum
 
     check_arguments(args)
     if not args.no_plots:
@@ -238,16 +259,20 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="raspectloc-bench-") as tmp:
         grid_map = import_cvssp(args.dataset, Path(tmp) / "cvssp")
-    truth = read_tum(Path(args.dataset) / "groundtruth" / "tour0.tum")
-    if args.duration_s is not None:
-        truth = truth.between(truth.stamps[0], truth.stamps[0] + args.duration_s)
-    rows = tour_runs(grid_map, truth, list(args.functions), args.repeats, args.particles)
-    rows += latency_rows(grid_map, truth, args.latency_particles, args.latency_bearings,
-                         args.latency_scans)  # fmt: skip
-    if not args.no_distributed:
-        with tempfile.TemporaryDirectory(prefix="raspectloc-bench-") as tmp:
-            for n in args.distributed_particles:
-                rows.append(distributed_run(n, Path(tmp), args.distributed_speed))
+        tour = read_tum(Path(args.dataset) / "groundtruth" / "tour0.tum")
+        truth = tour
+        if args.duration_s is not None:
+            truth = truth.between(truth.stamps[0], truth.stamps[0] + args.duration_s)
+        rows = tour_runs(grid_map, truth, list(args.functions), args.repeats, args.particles)
+        rows += latency_rows(grid_map, truth, args.latency_particles, args.latency_bearings,
+                             args.latency_scans)  # fmt: skip
+        if not args.no_distributed:
+            route = Path(tmp) / "tour0-60s.tum"  # as long as the hotel route (65 s)
+            write_tum(route, tour.between(tour.stamps[0], tour.stamps[0] + 60.0))
+            for floor in args.distributed_maps:
+                cvssp = (Path(tmp) / "cvssp", route) if floor == "cvssp" else None
+                for n in args.distributed_particles:
+                    rows.append(distributed_run(n, Path(tmp), args.distributed_speed, cvssp))
     raw = args.report.with_suffix(".jsonl")
     raw.parent.mkdir(parents=True, exist_ok=True)
     raw.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
@@ -300,17 +325,19 @@ def sections(rows: list[dict], args: Any, elapsed: float, raw: Path, pngs: list[
         ["bearings", "particles", "updates", "p50 [ms]", "p90 [ms]", "p99 [ms]",
          "panorama cache [MB]", "peak RSS after [MB]"], body)))  # fmt: skip
     if dist:
-        body = [[f"{r['particles']:,}", r["updates"], f"{r['p50_ms']:.0f}", f"{r['p90_ms']:.0f}",
+        body = [[r.get("map", "hotel"), f"{r['particles']:,}", r["updates"], f"{r['p50_ms']:.0f}", f"{r['p90_ms']:.0f}",
                  f"{r['p99_ms']:.0f}", f"{r['max_ms']:.0f}", f"{r['first_ms']:.0f}",
                  f"{r['dropped']} / {r['received']}", f"{r['memory_mb']:.0f}" if r["memory_mb"] else "-",
                  f"{r['final_error_m']:.3f}"] for r in dist]  # fmt: skip
         out.append(("Distributed end-to-end latency", [
-            f"deploy/sim.yaml without the viewer: hotel map, `paper` preset, global start, speed "
-            f"{args.distributed_speed:g}, one router, every service a client on loopback. Latency: scan "
+            f"deploy/sim.yaml without the viewer: `paper` preset, speed {args.distributed_speed:g}, "
+            "one router, every service a client on loopback; hotel: the shipped route and a global "
+            "start; cvssp: the imported CVSSP map along the first 60 s of tour 0, started about its "
+            "first pose (sigma 0.5 m / 0.5 m / 0.5 rad). Latency: scan "
             "arrival -> arrival of the pose stamped with that scan, both at the recorder (one clock); the "
             "first update (global start, tempered) apart. Memory: the localiser's peak RSS from its last "
             "diagnostics.", "", *markdown_table(
-                ["particles", "updates", "p50 [ms]", "p90 [ms]", "p99 [ms]", "max [ms]",
+                ["map", "particles", "updates", "p50 [ms]", "p90 [ms]", "p99 [ms]", "max [ms]",
                  "first update [ms]", "scans dropped / received", "localiser peak RSS [MB]",
                  "final error [m]"], body)]))  # fmt: skip
     if pngs:

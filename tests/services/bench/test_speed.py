@@ -39,6 +39,9 @@ def test_sections_with_distributed_rows():
         {"kind": "distributed", "particles": 1000, "updates": 100, "first_ms": 410.0,
          "p50_ms": 19.0, "p90_ms": 28.0, "p99_ms": 37.0, "max_ms": 42.0, "memory_mb": 273.0,
          "dropped": 0, "received": 326, "final_error_m": 0.005, "wall_s": 70.0},
+        {"kind": "distributed", "map": "cvssp", "particles": 1000, "updates": 90,
+         "first_ms": 500.0, "p50_ms": 20.0, "p90_ms": 29.0, "p99_ms": 38.0, "max_ms": 45.0,
+         "memory_mb": 240.0, "dropped": 1, "received": 300, "final_error_m": 0.02, "wall_s": 66.0},
     ]  # fmt: skip
     args = argparse.Namespace(dataset=Path("d"), duration_s=None, particles=1000, repeats=2,
                               latency_scans=40, distributed_speed=1.0)  # fmt: skip
@@ -49,7 +52,9 @@ def test_sections_with_distributed_rows():
         out["Per-update latency"]
     )
     dist = "\n".join(out["Distributed end-to-end latency"])
-    assert "| 1,000 | 100 | 19 | 28 | 37 | 42 | 410 | 0 / 326 | 273 | 0.005 |" in dist
+    # A row of a report before the map column is the hotel's.
+    assert "| hotel | 1,000 | 100 | 19 | 28 | 37 | 42 | 410 | 0 / 326 | 273 | 0.005 |" in dist
+    assert "| cvssp | 1,000 | 90 | 20 | 29 | 38 | 45 | 500 | 1 / 300 | 240 | 0.020 |" in dist
 
 
 def test_speed_end_to_end(cvssp_dataset, tmp_path):
