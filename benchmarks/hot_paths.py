@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numba
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
@@ -100,6 +101,7 @@ def cases(
                 lambda: _spectra_kernels.modpoly_rows(counts, qt, it, tol), True))  # fmt: skip
     rng = np.random.default_rng(0)
     model = OdometryMotionModel()
+    bearings = np.ascontiguousarray(scenario.scan(3).bearings, dtype=np.float64)
     for n in (1000, 100_000):
         poses = rng.normal([20.0, 10.0, 0.3], [0.3, 0.3, 0.1], (n, 3))
         weights = rng.uniform(0.5, 1.0, n)
@@ -116,6 +118,16 @@ def cases(
         out.append(("panorama slots (cells already cast)", f"{n:,}",
                     lambda c=cache, p=poses: c.slots(p[:, :2]),
                     lambda c=cache, p=poses: c.slots(p[:, :2]), False))  # fmt: skip
+        table = rng.normal(size=(bearings.size, 9))
+        for label, cloud in (("sigma 0.3 m / 0.1 rad", poses),
+                             ("sigma 0.03 m / 0.01 rad, converged", rng.normal(
+                                 [20.0, 10.0, 0.3], [0.03, 0.03, 0.01], (n, 3)))):  # fmt: skip
+            slots = cache.slots(cloud[:, :2])
+            yaws = np.ascontiguousarray(cloud[:, 2])
+            args = (cache._material, slots, yaws, bearings, cache.bin_width, table)
+            out.append((f"panorama sum, 361 bearings (a sum per particle / shared), {label}",
+                        f"{n:,}", lambda a=args: _panorama_sum_per_particle(*a),
+                        lambda a=args: _kernels.sum_panorama_simultaneous(*a), True))  # fmt: skip
         out.append(("low-variance resample", f"{n:,}",
                     lambda w=weights, k=n: low_variance_resample(w, k, np.random.default_rng(2)),
                     lambda w=weights, k=n: low_variance_resample(w, k, np.random.default_rng(2)),
@@ -132,6 +144,23 @@ def cases(
     return out
 
 
+@numba.njit(cache=True, parallel=True)
+def _panorama_sum_per_particle(panorama, slots, yaws, bearings, bin_width, table):
+    """sum_panorama_simultaneous before 2026-12-18: every particle summed on its own."""
+    bins = panorama.shape[1]
+    pos = _kernels._bearing_positions(bearings, bin_width, bins)
+    out = np.empty(slots.shape[0])
+    for i in numba.prange(slots.shape[0]):
+        s = slots[i]
+        if s < 0:
+            out[i] = _kernels._no_cell_sum(table)
+        else:
+            y = yaws[i] / bin_width
+            out[i] = _kernels._panorama_row_sum(panorama[s], y - bins * np.floor(y / bins), pos,
+                                                table)  # fmt: skip
+    return out
+
+
 def _normalised_before(log_w: np.ndarray) -> tuple[float, np.ndarray]:
     """The weight normalisation of the filter before 2026-12-18 (for its row)."""
     total = float(np.logaddexp.reduce(log_w))
@@ -139,8 +168,6 @@ def _normalised_before(log_w: np.ndarray) -> tuple[float, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import numba
-
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dataset", type=Path, required=True, help="CVSSP BA00 dataset folder")
     parser.add_argument("--repeats", type=int, default=200, help="timed calls per row")
@@ -179,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
         "transforms around the compiled pairwise kernels that W1 and Mod.L2 had; estimate, "
         "motion, slots, resample: the numpy code that still runs without numba (the kernels' "
         "`available` off); weight normalisation and position std: the code before 2026-12-18 "
-        "(np.logaddexp.reduce and an exp; numpy's eigvalsh); modpoly: the compiled generic loops with a zero basis row added "
+        "(np.logaddexp.reduce and an exp; numpy's eigvalsh); panorama sum: a compiled sum per "
+        "particle, the kernel's loop before particles shared sums (the same sums bit for bit), "
+        "over the scan's 361 bearings and a random (361, 9) table; modpoly: the compiled generic loops with a zero basis row added "
         "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
         "an upper bound of their cost)",
         f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "

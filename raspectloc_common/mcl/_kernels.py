@@ -10,7 +10,7 @@
   point: the range likelihood field's whole update for one particle, in one pass.
 - ``sum_panorama_simultaneous``: the same sum with the categories read straight from the
   panorama for readings that share the particle's pose (a full sweep), without building the
-  (N, R) category array.
+  (N, R) category array; particles whose cell and bins coincide share one sum.
 - ``cells_to_cast`` and ``sum_panorama_offsets``: the same for readings taken from different
   sensor poses (a rotating probe on a moving robot): each reading's sensor pose, cell and bin
   computed in the loop, so the cost per update does not depend on how the readings are grouped.
@@ -57,6 +57,9 @@ QUEUED = -3
 """Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 PARALLEL_MIN = 10_000
 """Particle count from which a cheap per-particle kernel runs on more than one thread."""
+MEMO_BLOCK_MIN = 500
+"""Particles per thread from which the shared panorama sums split over the threads (each
+thread its own table of sums): 1,000 converged particles 0.20 -> 0.17 ms on two."""
 _SQRT2 = math.sqrt(2.0)
 _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
 
@@ -154,41 +157,122 @@ if numba is not None:
             out[i] = acc
         return out
 
+    @numba.njit(cache=True)
+    def _bearing_positions(bearings, bin_width, bins):
+        """Each bearing's bin position reduced to [0, bins) and shifted by half a bin, so that
+        the nearest bin of yaw + bearing is int() of the sum less at most two turns: no
+        rounding call and no integer modulo per beam (a third of the sum's time; ties at
+        exactly half a bin round up instead of to even)."""
+        out = np.empty(bearings.shape[0])
+        for r in range(bearings.shape[0]):
+            v = bearings[r] / bin_width
+            out[r] = v - bins * math.floor(v / bins) + 0.5
+        return out
+
+    @numba.njit(cache=True, inline="always")
+    def _yaw_position(yaw, bin_width, bins):
+        y = yaw / bin_width
+        return y - bins * math.floor(y / bins)
+
+    @numba.njit(cache=True)
+    def _panorama_row_sum(row, yaw_pos, bearing_pos, table):
+        """sum_r table[r, row[bin r] + 1] for one particle at bin position ``yaw_pos``."""
+        bins = row.shape[0]
+        acc = 0.0
+        for r in range(bearing_pos.shape[0]):
+            b = int(yaw_pos + bearing_pos[r])
+            if b >= bins:
+                b -= bins
+                if b >= bins:
+                    b -= bins
+            acc += table[r, row[b] + 1]
+        return acc
+
+    # A particle's bins int(yaw_pos + bearing_pos[r]) are, in exact arithmetic, floor(yaw_pos)
+    # + floor(bearing_pos[r]) + [f + frac(bearing_pos[r]) >= 1] with f = frac(yaw_pos): they
+    # depend on the particle only through (its cell, floor(yaw_pos), how many thresholds
+    # 1 - frac(bearing_pos[r]) f has passed). The float sum rounds to the exact one's floor
+    # unless it lies within an ulp (1e-13 below 1024) of an integer, so particles farther
+    # than _MEMO_GUARD from every threshold share their sums exactly; the others are summed
+    # on their own.
+    _MEMO_GUARD = 1e-9
+
+    @numba.njit(cache=True)
+    def _no_cell_sum(table):
+        """sum_r table[r, 0] in reading order: a particle off the free cells."""
+        acc = 0.0
+        for r in range(table.shape[0]):
+            acc += table[r, 0]
+        return acc
+
+    @numba.njit(cache=True)
+    def _memo_block(panorama, slots, yaws, bin_width, bearing_pos, thresholds, table, none,
+                    out, lo, hi):  # fmt: skip
+        n, bins, r_count = hi - lo, panorama.shape[1], bearing_pos.shape[0]
+        size = 16
+        while size < 2 * n:
+            size *= 2
+        keys = np.full(size, -1, dtype=np.int64)
+        sums = np.empty(size)
+        shared = True  # False once most particles turn out to have bins of their own
+        seen = distinct = 0
+        for i in range(lo, hi):
+            s = slots[i]
+            if s < 0:
+                out[i] = none
+                continue
+            yaw_pos = _yaw_position(yaws[i], bin_width, bins)
+            if not shared:  # a spread cloud (global start): the table would only cost
+                out[i] = _panorama_row_sum(panorama[s], yaw_pos, bearing_pos, table)
+                continue
+            whole = math.floor(yaw_pos)
+            f = yaw_pos - whole
+            k = np.searchsorted(thresholds, f, side="right")  # thresholds <= f
+            if (k > 0 and f - thresholds[k - 1] < _MEMO_GUARD) or (
+                k < r_count and thresholds[k] - f < _MEMO_GUARD
+            ):
+                out[i] = _panorama_row_sum(panorama[s], yaw_pos, bearing_pos, table)
+                continue
+            key = (s * (bins + 1) + int(whole)) * (r_count + 1) + k
+            h = (key * 0x9E3779B1) & (size - 1)  # open addressing, linear probing
+            while keys[h] != -1 and keys[h] != key:
+                h = (h + 1) & (size - 1)
+            if keys[h] == -1:
+                keys[h] = key
+                sums[h] = _panorama_row_sum(panorama[s], yaw_pos, bearing_pos, table)
+                distinct += 1
+            out[i] = sums[h]
+            seen += 1
+            if seen == 2048 and 4 * distinct > 3 * seen:
+                shared = False
+
     @numba.njit(cache=True, parallel=True)
+    def _memo_parallel(panorama, slots, yaws, bin_width, bearing_pos, thresholds, table, none,
+                       out, blocks):  # fmt: skip
+        n = slots.shape[0]
+        for b in numba.prange(blocks):  # each block its own table: both cores
+            _memo_block(panorama, slots, yaws, bin_width, bearing_pos, thresholds, table, none,
+                        out, b * n // blocks, (b + 1) * n // blocks)  # fmt: skip
+
     def sum_panorama_simultaneous(panorama, slots, yaws, bearings, bin_width, table):
         """out[i] = sum_r table[r, panorama[slots[i], bin(yaws[i] + bearings[r])] + 1].
 
         panorama (S, B) int8 material (-1 none); slots (N,) (-1: not a free cell, category 0);
-        table (R, M + 1) with column 0 for "no material".
+        table (R, M + 1) with column 0 for "no material". Particles in one cell whose yaws
+        give the same bins share one sum (see _MEMO_GUARD: the same sums, bit for bit, as a
+        sum per particle): a converged cloud has far fewer distinct (cell, bins) than
+        particles. 100,000 converged particles (sigma 3 cm, 0.01 rad) 47 -> 3.0 ms on two
+        threads, 1,000 0.39 -> 0.08 ms; a cloud spread over 0.3 m / 0.1 rad no slower
+        (benchmarks/reports/2026-12-18-hot-paths.md).
         """
-        n, r_count, bins = slots.shape[0], bearings.shape[0], panorama.shape[1]
-        # Bin positions reduced to [0, bins) once per bearing and once per particle, the
-        # bearings' shifted by half a bin, so that the nearest bin of their sum is int() of it
-        # less at most two turns: no rounding call and no integer modulo per beam (a third
-        # of the kernel's time; ties at exactly half a bin round up instead of to even).
-        bearing_pos = np.empty(r_count)
-        for r in range(r_count):
-            v = bearings[r] / bin_width
-            bearing_pos[r] = v - bins * math.floor(v / bins) + 0.5
-        out = np.zeros(n)
-        for i in numba.prange(n):  # particles are independent: both cores
-            s = slots[i]
-            acc = 0.0
-            if s < 0:
-                for r in range(r_count):
-                    acc += table[r, 0]
-            else:
-                yaw_pos = yaws[i] / bin_width
-                yaw_pos -= bins * math.floor(yaw_pos / bins)
-                row = panorama[s]
-                for r in range(r_count):
-                    b = int(yaw_pos + bearing_pos[r])
-                    if b >= bins:
-                        b -= bins
-                        if b >= bins:
-                            b -= bins
-                    acc += table[r, row[b] + 1]
-            out[i] = acc
+        bins = panorama.shape[1]
+        bearing_pos = _bearing_positions(bearings, bin_width, bins)
+        thresholds = np.sort(1.0 - (bearing_pos - np.floor(bearing_pos)))
+        none = _no_cell_sum(table)
+        out = np.empty(slots.shape[0])
+        blocks = min(numba.get_num_threads(), max(slots.shape[0] // MEMO_BLOCK_MIN, 1))
+        _memo_parallel(panorama, slots, yaws, bin_width, bearing_pos, thresholds, table, none,
+                       out, blocks)  # fmt: skip
         return out
 
     @numba.njit(cache=True, parallel=True)

@@ -155,3 +155,63 @@ def test_cache_bound_must_hold_a_row(room):
     with pytest.raises(ValueError, match="max_bytes"):
         PanoramaCache(room, bins=360, max_bytes=100)
     assert PanoramaCache(room, bins=360).trim(np.zeros((3, 2))) == 0  # unbounded
+
+
+def _sum_per_particle(panorama, slots, yaws, bearings, bin_width, table):
+    """sum_panorama_simultaneous's contract in plain Python: every particle summed on its own,
+    reading by reading, with the kernel's bin rule (int of the half-bin-shifted sum)."""
+    import math
+
+    bins = panorama.shape[1]
+    pos = [b / bin_width - bins * math.floor(b / bin_width / bins) + 0.5 for b in bearings]
+    out = np.empty(len(slots))
+    for i, (s, yaw) in enumerate(zip(slots, yaws, strict=True)):
+        acc = 0.0
+        y = yaw / bin_width
+        y -= bins * math.floor(y / bins)
+        for r, p in enumerate(pos):
+            if s < 0:
+                acc += table[r, 0]
+                continue
+            b = int(y + p)
+            b = b - bins if b >= bins else b
+            b = b - bins if b >= bins else b
+            acc += table[r, panorama[s, b] + 1]
+        out[i] = acc
+    return out
+
+
+@pytest.mark.parametrize("cloud", ["converged", "spread"])
+@pytest.mark.parametrize("bearings", ["sweep", "irregular"])
+def test_shared_panorama_sums_equal_a_sum_per_particle_bit_for_bit(cloud, bearings):
+    # Particles sharing a cell and bins share one sum; those within the guard of a bin edge
+    # (yaws at exact half bins, at bin edges) are summed alone; a spread cloud (4,000 distinct
+    # particles in one block) switches to sums of its own. Same numbers either way.
+    if not _kernels.available:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(11)
+    bins, width = 360, 2 * np.pi / 360
+    panorama_rows = rng.integers(-1, 8, (600, bins)).astype(np.int8)
+    angles = (np.linspace(-np.pi, np.pi, 361) if bearings == "sweep"
+              else np.sort(rng.uniform(-np.pi, np.pi, 36)))  # fmt: skip
+    table = rng.normal(size=(angles.size, 9))
+    n = 4000
+    if cloud == "converged":
+        slots = rng.integers(0, 12, n)
+        yaws = rng.normal(1.0, 0.02, n)
+    else:
+        slots = rng.integers(0, 600, n)
+        yaws = rng.uniform(-np.pi, np.pi, n)
+    slots[::97] = -1
+    yaws[:60] = (np.arange(60) + 0.5) * width  # at half bins: the rounding edge
+    yaws[60:120] = np.arange(60) * width - np.pi  # at bin edges
+    # Within rounding below a reading's carry (its float sum rounds up to the next bin),
+    # then the same cell and nominal bins farther below: they must not share a sum.
+    pos = angles / width - bins * np.floor(angles / width / bins) + 0.5
+    edge = 1.0 - (pos[5] - np.floor(pos[5]))
+    yaws[120:122] = (57.0 + edge - np.array([1e-14, 0.3 * min(edge, 1 - edge)])) * width
+    slots[120:122] = 3
+    slots = slots.astype(np.int64)
+    got = _kernels.sum_panorama_simultaneous(panorama_rows, slots, yaws, angles, width, table)
+    want = _sum_per_particle(panorama_rows, slots, yaws, angles, width, table)
+    np.testing.assert_array_equal(got, want)
