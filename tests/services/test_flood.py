@@ -6,8 +6,8 @@ derived ones on probe/scan, evenly between it and the next (so 50 scans/s), each
 scan with its stamps moved 1-9 ms later (valid, newer than the real one, covered by odometry,
 and different stamps so the localiser takes each as a new scan). The localiser's update gate
 is off (every scan is a full filter update, the worst case; with the gate on most flood scans
-cost next to nothing), with ``PARTICLES`` particles. Then it cannot keep up (an update takes
-~35 ms, a scan comes every 20 ms): its ring of 2 must drop the oldest scans, count them, and keep the latency bounded,
+cost next to nothing), with ``PARTICLES`` particles on one thread, started about the route's
+first pose. Then it cannot keep up (an update takes ~37 ms, a scan comes every 20 ms): its ring of 2 must drop the oldest scans, count them, and keep the latency bounded,
 and its memory must stay flat. Latency = pose arrival at the test - the scan's arrival (real
 scans) or publication (flood scans) at the test: one process, one clock.
 """
@@ -35,14 +35,15 @@ pytestmark = [pytest.mark.reliability, pytest.mark.slow]
 
 FACTOR = 10
 """Flood rate / nominal rate."""
-PARTICLES = 20_000
-"""Enough that one full update (~35 ms at 361 bearings: benchmarks/reports/*-bench-speed.md,
-19 ms at 10,000) takes longer than the flood's 20 ms between scans even on a quiet machine;
-with the default 1,000 (6 ms) a quiet machine keeps up and nothing needs dropping."""
+PARTICLES = 200_000
+"""Enough that one full update on one thread (28 ms at 150,000 and 361 bearings, 20 ms at
+100,000, 7 ms at 20,000, measured 2026-12-18 after the panorama sums were shared; 20,000
+took 35 ms before) takes longer than the flood's 20 ms between scans even on a quiet
+machine; with fewer a quiet machine keeps up and nothing needs dropping."""
 NOMINAL_PERIOD_S = 0.2
 """The paper preset's scan period at speed 1 (5 scans/s)."""
 BEFORE_S, AFTER_S = 5.0, 5.0
-"""'before' starts 1 s after the first converged pose (the global start is slow and noisy)."""
+"""'before' starts 1 s after the first converged pose (the first, tempered update apart)."""
 FLOOD_S = 60.0 if os.environ.get("RASPECTLOC_RELIABILITY_OUT") else 20.0
 """The issue's minute when benchmarks/reliability.py runs the test for the report; 20 s in the
 suite, which is enough for the ring to drop, the latency to settle and the memory to be
@@ -136,11 +137,15 @@ def _deployment(tmp_path: Path) -> tuple[Path, str, str]:
     services["probe"]["after"] = ["localiser"]
     data["scenario"]["route"]["waypoints"] += [[30.0, 7.5], [10.0, 7.5]]  # ~110 s
     services["localiser"]["config"]["filter"] = {
-        "update_min_d": 0.0, "update_min_a": 0.0, "particles": PARTICLES,
+        "update_min_d": 0.0, "update_min_a": 0.0, "particles": PARTICLES, "threads": 1,
     }  # fmt: skip
-    # The global start's first update (annealing 20,000 particles) is one step of about 5 s on
-    # this machine, as long as the default watchdog limit: the flood, not the watchdog, is
-    # under test here (tests/services/test_process_faults.py tests the watchdog).
+    # About the route's first pose, not global: a global start of 200,000 particles anneals
+    # for tens of seconds, and the flood, not the global start, is under test here.
+    start = data["scenario"]["route"]["waypoints"][0]
+    services["localiser"]["config"]["initial"] = {
+        "mode": "gaussian", "pose": [start[0], start[1], 0.0], "sigma": [0.2, 0.2, 0.1]}
+    # The first update (tempered) can still outlast the default watchdog limit on a loaded
+    # machine (tests/services/test_process_faults.py tests the watchdog).
     services["localiser"]["config"]["watchdog_stall_s"] = 30.0
     path = tmp_path / "deployment.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
