@@ -155,9 +155,9 @@ def _panorama_sum_per_particle(panorama, slots, yaws, bearings, bin_width, table
         if s < 0:
             out[i] = _kernels._no_cell_sum(table)
         else:
-            y = yaws[i] / bin_width
-            out[i] = _kernels._panorama_row_sum(panorama[s], y - bins * np.floor(y / bins), pos,
-                                                table)  # fmt: skip
+            out[i] = _kernels._panorama_row_sum(
+                panorama[s], _kernels._yaw_position(yaws[i], bin_width, bins), pos, table
+            )
     return out
 
 

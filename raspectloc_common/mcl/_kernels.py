@@ -376,18 +376,14 @@ if numba is not None:
         """
         h, w = slot_grid.shape
         n, r_count, bins = poses.shape[0], offsets.shape[0], panorama.shape[1]
-        # Bin positions as sum_panorama_simultaneous: reduced to [0, bins) once per reading
-        # (its yaw offset plus bearing, shifted by half a bin) and once per particle.
-        reading_pos = np.empty(r_count)
-        for r in range(r_count):
-            v = (offsets[r, 2] + bearings[r]) / bin_width
-            reading_pos[r] = v - bins * math.floor(v / bins) + 0.5
+        # Bin positions as sum_panorama_simultaneous: once per reading (its yaw offset plus
+        # bearing) and once per particle.
+        reading_pos = _bearing_positions(offsets[:, 2] + bearings, bin_width, bins)
         out = np.zeros(n)
         for i in numba.prange(n):  # particles are independent: both cores
             x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
             c, s = math.cos(yaw), math.sin(yaw)
-            yaw_pos = yaw / bin_width
-            yaw_pos -= bins * math.floor(yaw_pos / bins)
+            yaw_pos = _yaw_position(yaw, bin_width, bins)
             acc = 0.0
             for r in range(r_count):
                 # The sensor's cell as observation.reading_poses and MaterialMap.world_to_cell

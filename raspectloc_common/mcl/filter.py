@@ -419,7 +419,8 @@ class MaterialMcl:
         if self.progress is not None:
             self.progress()
         # Between evaluations, never inside one: no panorama row moves under a slot in use.
-        for cache in {id(c): c for c in (self.cache, self.lidar_cache)}.values():
+        # (The lidar's cache may be the probe's: a second trim right after one does nothing.)
+        for cache in (self.cache, self.lidar_cache):
             dropped = cache.trim(poses[:, :2])
             if dropped:
                 self.counters["panorama_cells_dropped"] += dropped

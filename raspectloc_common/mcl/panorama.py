@@ -96,10 +96,7 @@ class PanoramaCache:
         # particles alone need more than the bound, a trim per evaluation would drop nothing).
         if limit is None or self._ranges_mm.shape[0] <= limit or self._filled <= self._kept:
             return 0
-        flat = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        cells = self.map.world_to_cell(flat)
-        inside = self.map.in_bounds(cells)
-        under = self._slot[cells[inside, 1], cells[inside, 0]]
+        under = self._slot_at(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
         kept = np.unique(under[under >= 0])
         dropped = self._filled - kept.size
         renumber = np.full(self._filled, -1, dtype=np.int32)
@@ -127,27 +124,23 @@ class PanoramaCache:
         """
         xy = np.asarray(xy, dtype=np.float64)
         flat = xy.reshape(-1, 2)
+        slot = self._slot_at(flat)
+        missing = slot == -1  # few: the cells particles moved onto
+        if missing.any():
+            self._fill_cells(self.map.world_to_cell(flat[missing]))
+            slot = self._slot_at(flat)
+        return np.maximum(slot, -1).astype(np.int64).reshape(xy.shape[:-1])
+
+    def _slot_at(self, flat: np.ndarray) -> np.ndarray:
+        """The slot grid's entry (-1 not cast, -2 not a free cell or off the map) under each
+        point ``flat`` (N, 2) [m], casting nothing; one compiled pass when numba is there."""
         if _kernels.available:
-            # One compiled pass, no (N, 2) arrays; the cells not cast yet (few: those particles
-            # moved onto) are cast as below, then looked up again.
-            slot = _kernels.lookup(self.map, self._slot, flat, -2)
-            missing = slot == -1
-            if missing.any():
-                self._fill_cells(self.map.world_to_cell(flat[missing]))
-                slot = _kernels.lookup(self.map, self._slot, flat, -2)
-            return np.maximum(slot, -1).astype(np.int64).reshape(xy.shape[:-1])
+            return _kernels.lookup(self.map, self._slot, flat, -2)
         cells = self.map.world_to_cell(flat)
         inside = self.map.in_bounds(cells)
-        slot = np.full(flat.shape[0], -1, dtype=np.int64)
-        col, row = cells[inside, 0], cells[inside, 1]
-        slot[inside] = self._slot[row, col]
-        need = inside.copy()
-        need[inside] = self._slot[row, col] == -1
-        if need.any():
-            self._fill_cells(cells[need])
-            slot[inside] = self._slot[row, col]
-        slot[slot < 0] = -1
-        return slot.reshape(xy.shape[:-1])
+        out = np.full(flat.shape[0], -2, dtype=np.int64)
+        out[inside] = self._slot[cells[inside, 1], cells[inside, 0]]
+        return out
 
     def _fill_cells(self, cells: np.ndarray) -> None:
         """Cast the free, not yet cast cells ``cells`` (K, 2) (col, row), repeats allowed."""

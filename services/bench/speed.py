@@ -168,8 +168,8 @@ def distributed_run(
     if cvssp is not None:
         map_dir, route = cvssp
         data["scenario"]["map"], data["scenario"]["route"] = str(map_dir), {"tum": str(route)}
-        start = read_tum(route).poses[0]
-        loc["initial"] = {"mode": "gaussian", "pose": [float(v) for v in start],
+        first = read_tum(route).poses[0]
+        loc["initial"] = {"mode": "gaussian", "pose": [float(v) for v in first],
                           "sigma": [0.5, 0.5, 0.5]}  # fmt: skip
     run_dir = work / f"{'cvssp' if cvssp else 'hotel'}-p{particles}"
     run_dir.mkdir(parents=True)
