@@ -118,9 +118,9 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / TICK  # fields 14 and 15 of proc(5)
 
 
-def memory_mb(pid: int) -> tuple[float, float]:
-    """(VmRSS, VmHWM) of ``pid`` [MB]."""
-    out = {"VmRSS": 0.0, "VmHWM": 0.0}
+def memory_mb(pid: int) -> tuple[float | None, float | None]:
+    """(VmRSS, VmHWM) of ``pid`` [MB]; None for a process that is gone."""
+    out: dict[str, float | None] = {"VmRSS": None, "VmHWM": None}
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             name, _, value = line.partition(":")
@@ -246,18 +246,26 @@ def measure(n: int, sup_pid: int, robots: dict[str, RobotProbe], wall_s: float) 
         errors = _errors([(s, updates[s][1], updates[s][2]) for s in scans if s in updates],
                          truth)  # fmt: skip
         d0, d1 = diag0[r], diag1[r]
+        # Counter deltas of one localiser process only: not when it was restarted in the
+        # window, nor when a counter went down (the first snapshot was then its previous
+        # process's last diagnostics).
+        counted = f"{r}-localiser" not in gone and all(
+            d1.get(k, 0) >= v for k, v in d0.items() if isinstance(v, int))
+
+        def delta(key: str, d0=d0, d1=d1, counted=counted) -> int | None:
+            return d1.get(key, 0) - d0.get(key, 0) if counted else None
+
         per_robot.append({
             "robot": r, "scans_here": len(scans), "updates": int(lat.size),
             "p50_ms": _pct(lat, 50), "p90_ms": _pct(lat, 90), "p99_ms": _pct(lat, 99),
             "max_ms": float(lat.max()) if lat.size else None,
-            "received": d1.get("scans_received", 0) - d0.get("scans_received", 0),
-            "dropped": d1.get("scans_dropped", 0) - d0.get("scans_dropped", 0),
-            "processed": d1.get("scans_processed", 0) - d0.get("scans_processed", 0),
+            "received": delta("scans_received"), "dropped": delta("scans_dropped"),
+            "processed": delta("scans_processed"),
             "loc_cpu_pct": pct.get(f"{r}-localiser"), "probe_cpu_pct": pct.get(f"{r}-probe"),
             "odometry_cpu_pct": pct.get(f"{r}-odometry"),
             "rss_mb": mem[r][0], "hwm_mb": mem[r][1],
             "median_error_m": float(np.median(errors)) if errors.size else None,
-            "scan_counters": {k: d1[k] - d0.get(k, 0) for k in d1
+            "scan_counters": {k: delta(k) for k in d1
                               if k.startswith("scans_") and isinstance(d1[k], int)},
         })  # fmt: skip
     client = (self1.ru_utime + self1.ru_stime - self0.ru_utime - self0.ru_stime) / span * 100
@@ -311,17 +319,19 @@ def summary_rows(rows: list[dict]) -> list[list[Any]]:
 
         loc = [r["loc_cpu_pct"] or 0.0 for r in rob]
         sim = [(r["probe_cpu_pct"] or 0.0) + (r["odometry_cpu_pct"] or 0.0) for r in rob]
-        drops = sum(r["dropped"] for r in rob)
-        recv = sum(r["received"] for r in rob)
+        counted = [r for r in rob if r["received"] is not None]
+        drops = sum(r["dropped"] for r in counted)
+        recv = sum(r["received"] for r in counted)
         out.append([
             row["robots"], _f(med("p50_ms")), _f(med("p90_ms")), _f(med("p99_ms")),
             _f(max((r["max_ms"] or 0.0) for r in rob)),
-            f"{drops} / {recv} ({100 * drops / recv:.0f} %)" if recv else "-",
+            (f"{drops} / {recv} ({100 * drops / recv:.0f} %)" if recv else "-")
+            + (f" ({len(counted)} of {len(rob)} robots)" if len(counted) < len(rob) else ""),
             sum(r["updates"] for r in rob), _f(med("loc_cpu_pct")), _f(sum(loc)),
             _f(sum(sim)), _f(row["router_cpu_pct"]), _f(row["client_cpu_pct"]),
             _f(med("rss_mb")), _f(med("hwm_mb")), _f(med("median_error_m"), 2),
             f"{row['load_before'][0]:.2f}",
-            f"{row['ready_s']:.0f}" + (f" (robots {', '.join(row['not_ready'])} had none)"
+            f"{row['ready_s']:.0f}" + (f" (robot{'s' if len(row['not_ready']) > 1 else ''} {', '.join(row['not_ready'])} had none)"
                                        if row["not_ready"] else ""),
         ])  # fmt: skip
     return out
@@ -336,7 +346,8 @@ def robot_rows(rows: list[dict]) -> list[list[Any]]:
                 row["robots"], f"robot{k}",
                 f"({route[0][0]:g}, {route[0][1]:g}) -> ({route[2][0]:g}, {route[2][1]:g})",
                 r["updates"], _f(r["p50_ms"]), _f(r["p90_ms"]), _f(r["p99_ms"]),
-                f"{r['dropped']} / {r['received']}", _f(r["loc_cpu_pct"]),
+                f"{r['dropped']} / {r['received']}" if r["received"] is not None
+                else "- (restarted)", _f(r["loc_cpu_pct"]),
                 _f((r["probe_cpu_pct"] or 0) + (r["odometry_cpu_pct"] or 0)),
                 _f(r["rss_mb"]), _f(r["hwm_mb"]), _f(r["median_error_m"], 2),
             ])  # fmt: skip
@@ -394,6 +405,12 @@ def write_report(rows: list[dict], args: argparse.Namespace, command: str, head:
          "localiser peak RSS [MB]", "position error [m]", "load before",
          "start to every first update [s]"],
         summary_rows(rows)))  # fmt: skip
+    restarted = [f"N = {r['robots']}: {', '.join(x.removeprefix(r['prefix']) for x in r['ended_or_restarted'])}"
+                 for r in rows if r.get("ended_or_restarted")]  # fmt: skip
+    if restarted:
+        report.add("Services the supervisor restarted (or that ended) in the window", [
+            "Their CPU has no figure; a restarted localiser's scan counters neither (they start "
+            "again at 0).", "", *(f"- {line}" for line in restarted)])  # fmt: skip
     for row in (r for r in rows if "failed" in r):
         report.add(f"N = {row['robots']}: the run failed", [
             f"{row['failed']} (load before {row['load_before'][0]:.2f}); the supervisor's last "

@@ -57,6 +57,11 @@ QUEUED = -3
 """Slot of a free cell ``cells_to_cast`` listed and the caller is about to cast."""
 PARALLEL_MIN = 10_000
 """Particle count from which a cheap per-particle kernel runs on more than one thread."""
+CELLS_PARALLEL_MIN = 100_000
+"""Sensor poses (particles x readings) from which ``cells_to_cast`` searches on all threads."""
+BLOCK_CELLS = 2048
+"""Distinct uncast cells one block of particles may list in ``cells_to_cast`` before it falls
+back to its serial pass (casting that many cells takes far longer than either pass)."""
 MEMO_BLOCK_MIN = 500
 """Particles per thread from which the shared panorama sums split over the threads (each
 thread its own table of sums): 1,000 converged particles 0.20 -> 0.17 ms on two."""
@@ -333,31 +338,122 @@ if numba is not None:
                     out[i, r] = field[row, col]
         return out
 
-    @numba.njit(cache=True)
-    def cells_to_cast(slot_grid, origin_x, origin_y, resolution, poses, offsets, out):
-        """Linear indices (row * W + col) into ``out`` of the free cells not cast yet (slot -1)
-        under the sensor poses ``poses[i] ⊕ offsets[r]``, each once; returns how many.
+    @numba.njit(cache=True, inline="always")
+    def _sensor_cell(x, y, c, s, offset_x, offset_y, origin_x, origin_y, resolution, w, h):
+        """(row, col) of the cell under the sensor pose (x, y, yaw) ⊕ offset (c, s: cos and
+        sin of yaw), (-1, -1) off the grid; as observation.reading_poses and
+        MaterialMap.world_to_cell compute it, operation for operation, so that the cell is the
+        numpy path's (and cells_to_cast's is sum_panorama_offsets')."""
+        sx = x + c * offset_x - s * offset_y
+        sy = y + s * offset_x + c * offset_y
+        col = int(math.floor((sx - origin_x) / resolution))
+        row = int(math.floor((sy - origin_y) / resolution))
+        if col < 0 or row < 0 or col >= w or row >= h:
+            return -1, -1
+        return row, col
 
-        A listed cell's slot is set to ``QUEUED`` (so it is listed once); the caller casts it,
-        which gives it its row.
-        """
-        h, w = slot_grid.shape
+    @numba.njit(cache=True)
+    def _first_uncast_block(flat, w, h, origin_x, origin_y, resolution, poses, offsets, lo, hi,
+                            found, table):  # fmt: skip
+        """The distinct cells with slot -1 under particles lo..hi-1 ⊕ every offset, in order of
+        their first occurrence (particle, then reading), into ``found``; returns how many, or
+        -1 when there are more than found.size. ``table``: scratch open-addressing set
+        (size a power of two, at least 2 * found.size, so it never fills); reads ``flat``
+        only."""
+        table[:] = -1
+        mask = table.size - 1
+        k = 0
+        for i in range(lo, hi):
+            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            for r in range(offsets.shape[0]):
+                row, col = _sensor_cell(x, y, c, s, offsets[r, 0], offsets[r, 1], origin_x,
+                                        origin_y, resolution, w, h)  # fmt: skip
+                cell = row * w + col
+                if row < 0 or flat[cell] != -1:
+                    continue
+                j = (cell * 2654435761) & mask  # Knuth's multiplicative hash
+                while table[j] != -1 and table[j] != cell:
+                    j = (j + 1) & mask
+                if table[j] == cell:
+                    continue
+                if k == found.size:
+                    return -1
+                table[j] = cell
+                found[k] = cell
+                k += 1
+        return k
+
+    @numba.njit(cache=True, parallel=True)
+    def _first_uncast_parallel(flat, w, h, origin_x, origin_y, resolution, poses, offsets,
+                               blocks, capacity):  # fmt: skip
+        n = poses.shape[0]
+        found = np.empty((blocks, capacity), dtype=np.int64)
+        counts = np.empty(blocks, dtype=np.int64)
+        size = 1 << max(4, int(math.ceil(math.log2(4 * capacity))))  # a quarter full at most
+        for b in numba.prange(blocks):  # reads only: each block its own list
+            table = np.empty(size, dtype=np.int64)
+            counts[b] = _first_uncast_block(flat, w, h, origin_x, origin_y, resolution, poses,
+                                            offsets, b * n // blocks, (b + 1) * n // blocks,
+                                            found[b], table)  # fmt: skip
+        return found, counts
+
+    @numba.njit(cache=True)
+    def _cells_to_cast_serial(flat, w, h, origin_x, origin_y, resolution, poses, offsets, out):
+        """``cells_to_cast`` in one pass: list and mark each cell at its first occurrence."""
         k = 0
         for i in range(poses.shape[0]):
             x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
             c, s = math.cos(yaw), math.sin(yaw)
             for r in range(offsets.shape[0]):
-                # As observation.reading_poses and MaterialMap.world_to_cell, operation for
-                # operation, so that the cell is the numpy path's.
-                sx = x + c * offsets[r, 0] - s * offsets[r, 1]
-                sy = y + s * offsets[r, 0] + c * offsets[r, 1]
-                col = int(math.floor((sx - origin_x) / resolution))
-                row = int(math.floor((sy - origin_y) / resolution))
-                if col < 0 or row < 0 or col >= w or row >= h:
-                    continue
-                if slot_grid[row, col] == -1:
-                    slot_grid[row, col] = QUEUED
-                    out[k] = row * w + col
+                row, col = _sensor_cell(x, y, c, s, offsets[r, 0], offsets[r, 1], origin_x,
+                                        origin_y, resolution, w, h)  # fmt: skip
+                cell = row * w + col
+                if row >= 0 and flat[cell] == -1:
+                    flat[cell] = QUEUED
+                    out[k] = cell
+                    k += 1
+        return k
+
+    def cells_to_cast(slot_grid, origin_x, origin_y, resolution, poses, offsets, out,
+                      blocks=None, capacity=BLOCK_CELLS):  # fmt: skip
+        """Linear indices (row * W + col) into ``out`` of the free cells not cast yet (slot -1)
+        under the sensor poses ``poses[i] ⊕ offsets[r]``, each once, in order of first
+        occurrence (particle, then reading); returns how many.
+
+        A listed cell's slot is set to ``QUEUED`` (so it is listed once); the caller casts it,
+        which gives it its row. From CELLS_PARALLEL_MIN sensor poses the search runs on the
+        threads, each over a contiguous block of particles listing its own first occurrences;
+        the lists merged in block order, keeping each cell's first, are the serial pass's list
+        in its order (a cell's first occurrence overall is its first in the earliest block
+        that meets it). A block meeting more than ``capacity`` distinct cells sends the call
+        to the serial pass. ``blocks`` (default: one per thread, one below CELLS_PARALLEL_MIN
+        sensor poses) and ``capacity`` (the cells a block may list, BLOCK_CELLS) are for tests.
+        """
+        h, w = slot_grid.shape
+        flat = slot_grid.reshape(-1)
+        n = poses.shape[0]
+        if blocks is None:
+            poses_count = n * offsets.shape[0]
+            blocks = min(numba.get_num_threads(), max(poses_count // CELLS_PARALLEL_MIN, 1))
+        if blocks > 1:
+            found, counts = _first_uncast_parallel(flat, w, h, origin_x, origin_y, resolution,
+                                                   poses, offsets, blocks, capacity)  # fmt: skip
+            if counts.min() >= 0:
+                return _merge_first(flat, found, counts, out)
+        return _cells_to_cast_serial(flat, w, h, origin_x, origin_y, resolution, poses, offsets,
+                                     out)  # fmt: skip
+
+    @numba.njit(cache=True)
+    def _merge_first(flat, found, counts, out):
+        """The blocks' lists in block order, each cell once (marked QUEUED), into out."""
+        k = 0
+        for b in range(found.shape[0]):
+            for j in range(counts[b]):
+                cell = found[b, j]
+                if flat[cell] == -1:
+                    flat[cell] = QUEUED
+                    out[k] = cell
                     k += 1
         return k
 
@@ -386,13 +482,9 @@ if numba is not None:
             yaw_pos = _yaw_position(yaw, bin_width, bins)
             acc = 0.0
             for r in range(r_count):
-                # The sensor's cell as observation.reading_poses and MaterialMap.world_to_cell
-                # compute it, operation for operation.
-                sx = x + c * offsets[r, 0] - s * offsets[r, 1]
-                sy = y + s * offsets[r, 0] + c * offsets[r, 1]
-                col = int(math.floor((sx - origin_x) / resolution))
-                row = int(math.floor((sy - origin_y) / resolution))
-                if col < 0 or row < 0 or col >= w or row >= h:
+                row, col = _sensor_cell(x, y, c, s, offsets[r, 0], offsets[r, 1], origin_x,
+                                        origin_y, resolution, w, h)  # fmt: skip
+                if row < 0:
                     acc += table[r, 0]
                     continue
                 slot = slot_grid[row, col]

@@ -98,6 +98,42 @@ def test_rotating_sums_equal_the_gathered_categories(room):
 
 
 @pytest.mark.skipif(not _kernels.available, reason="numba not installed")
+@pytest.mark.parametrize("capacity", [_kernels.BLOCK_CELLS, 3])
+def test_cells_to_cast_in_blocks_lists_the_serial_pass_in_its_order(room, capacity):
+    """Blocks of particles searched apart (as on several threads) list the cells the one pass
+    lists, in its order, each once; with room for 3 cells per block it falls back to the one
+    pass. The lists are checked against a plain-Python first-occurrence pass over the numpy
+    path's cells (world_to_cell of reading_poses)."""
+    from raspectloc_common.mcl.observation import reading_poses
+
+    rng = np.random.default_rng(5)
+    n, r = 300, 36
+    poses = np.column_stack([rng.uniform(-1.0, 9.0, n), rng.uniform(-1.0, 7.0, n),
+                             rng.uniform(-7.0, 7.0, n)])  # fmt: skip
+    offsets = np.column_stack([np.linspace(-0.6, 0.0, r), rng.normal(0, 0.1, r),
+                               np.linspace(-0.4, 0.0, r)])  # fmt: skip
+    cache = PanoramaCache(room, 90, 12.0)
+    cache.slots(poses[::7, :2])  # some cells cast already: those are not listed
+    cells = room.world_to_cell(reading_poses(poses, offsets)[..., :2].reshape(-1, 2))
+    expected, seen = [], set()
+    for col, row in cells:
+        inside = 0 <= col < room.width and 0 <= row < room.height
+        if inside and cache._slot[row, col] == -1 and (row, col) not in seen:
+            seen.add((row, col))
+            expected.append(row * room.width + col)
+    ox, oy, res = float(room.origin[0]), float(room.origin[1]), float(room.resolution)
+    for blocks in (1, 4):
+        slot = cache._slot.copy()
+        out = np.empty(n * r, dtype=np.int64)
+        k = _kernels.cells_to_cast(slot, ox, oy, res, poses, offsets, out, blocks=blocks,
+                                   capacity=capacity)  # fmt: skip
+        assert out[:k].tolist() == expected and len(expected) > 3 * 4
+        assert np.all(slot.flat[expected] == _kernels.QUEUED)
+        assert np.array_equal(slot == _kernels.QUEUED, np.isin(np.arange(slot.size),
+                              expected).reshape(slot.shape))  # fmt: skip
+
+
+@pytest.mark.skipif(not _kernels.available, reason="numba not installed")
 @pytest.mark.filterwarnings("ignore:invalid value encountered in cast")  # NaN in world_to_cell
 def test_compiled_cell_lookups_match_the_map(room, monkeypatch):
     # Points on cell edges, off every side, NaN, inside walls: the one-pass lookup against
