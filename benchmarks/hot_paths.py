@@ -136,12 +136,68 @@ def cases(
         out.append(("weight normalisation (np.logaddexp.reduce + exp / shifted by the largest)",
                     f"{n:,}", lambda lw=log_w: _normalised_before(lw),
                     lambda lw=log_w: normalise_log_weights(lw), True))  # fmt: skip
+    # Panorama casts from cells near the route (CVSSP: 936 x 943 cells of 5.2 cm, 12 m range).
+    free = grid.free_cells()
+    near = np.abs(grid.cell_to_world(free) - [20.0, 10.0]).max(axis=1) < 3.0
+    cells = np.ascontiguousarray(free[near][rng.choice(int(near.sum()), 500, replace=False)])
+    bins, max_cells = 360, 12.0 / grid.resolution
+    ranges, material = np.empty((500, bins)), np.empty((500, bins), dtype=np.int64)
+    cast_args = (grid.material_id, cells, bins, 1e-7, max_cells, ranges, material)
+    out.append(("panorama cast (occupancy + float64 clearance, cos/sin per ray / one-byte "
+                "field, direction table)", "500 cells x 360 rays",
+                lambda: _cast_panoramas_before(grid.occupied, grid._clearance(), *cast_args),
+                lambda: _kernels.cast_panoramas(grid._traversal_field(), *cast_args), True))  # fmt: skip
     cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.02, 0.0], [0.0, 0.0, 0.01]])
     estimate = PoseEstimate(np.zeros(3), cov)
     out.append(("position std (numpy eigvalsh / closed form)", "one estimate",
                 lambda: float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))),
                 lambda: estimate.position_std, True))  # fmt: skip
     return out
+
+
+@numba.njit(cache=True)
+def _cast_one_before(occupied, clearance, x, y, dx, dy, max_cells):
+    """_kernels._cast_one before 2026-12-18: the occupancy grid and the float64 clearance."""
+    h, w = occupied.shape
+    sx, sy = (1 if dx > 0 else -1), (1 if dy > 0 else -1)
+    t, ix, iy = 0.0, int(np.floor(x)), int(np.floor(y))
+    while True:
+        if ix < 0 or iy < 0 or ix >= w or iy >= h:
+            return -1.0, -1, -1
+        if occupied[iy, ix]:
+            return t, ix, iy
+        jump = clearance[iy, ix] - np.sqrt(2.0) - 0.01
+        if jump >= 1.0:
+            t += jump
+            if t > max_cells:
+                return -1.0, -1, -1
+            ix, iy = int(np.floor(x + t * dx)), int(np.floor(y + t * dy))
+            continue
+        tx = ((ix + (sx > 0)) - x) / dx if dx != 0.0 else np.inf
+        ty = ((iy + (sy > 0)) - y) / dy if dy != 0.0 else np.inf
+        if tx < ty:
+            t, ix = tx, ix + sx
+        elif ty < tx:
+            t, iy = ty, iy + sy
+        else:
+            t, ix, iy = tx, ix + sx, iy + sy
+        if t > max_cells:
+            return -1.0, -1, -1
+
+
+@numba.njit(cache=True, parallel=True)
+def _cast_panoramas_before(occupied, clearance, material_id, cells, bins, angle_offset, max_cells,
+                           ranges_out, material_out):  # fmt: skip
+    """_kernels.cast_panoramas before 2026-12-18 (a cos and a sin per ray)."""
+    step = 2.0 * np.pi / bins
+    for k in numba.prange(cells.shape[0]):
+        x, y = cells[k, 0] + 0.5, cells[k, 1] + 0.5
+        for b in range(bins):
+            a = b * step + angle_offset
+            t, ix, iy = _cast_one_before(occupied, clearance, x, y, np.cos(a), np.sin(a),
+                                         max_cells)  # fmt: skip
+            ranges_out[k, b] = t
+            material_out[k, b] = material_id[iy, ix] if ix >= 0 else -1
 
 
 @numba.njit(cache=True, parallel=True)
@@ -208,7 +264,10 @@ def main(argv: list[str] | None = None) -> int:
         "`available` off); weight normalisation and position std: the code before 2026-12-18 "
         "(np.logaddexp.reduce and an exp; numpy's eigvalsh); panorama sum: a compiled sum per "
         "particle, the kernel's loop before particles shared sums (the same sums bit for bit), "
-        "over the scan's 361 bearings and a random (361, 9) table; modpoly: the compiled generic loops with a zero basis row added "
+        "over the scan's 361 bearings and a random (361, 9) table; panorama cast: the kernel "
+        "before 2026-12-18 (occupancy grid and float64 clearance, a cos and a sin per ray; the "
+        "same rows on CVSSP, tests/raspectloc_common/mcl/test_panorama.py against the numpy "
+        "traversal) from 500 free cells within 3 m of (20, 10); modpoly: the compiled generic loops with a zero basis row added "
         "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
         "an upper bound of their cost)",
         f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "

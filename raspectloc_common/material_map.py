@@ -242,6 +242,20 @@ class MaterialMap:
             self._cache["clearance"] = d
         return self._cache["clearance"]
 
+    def _traversal_field(self) -> np.ndarray:
+        """int8 (H, W) for the compiled panorama casts (``mcl._kernels.cast_panoramas``): -1 on
+        occupied cells, elsewhere the clearance in whole cells, capped at 127. Floored and capped
+        it is still a lower bound, so a jump on it stays in free space and the traversal meets
+        the same first obstacle; one byte per cell in one array, where the occupancy grid and the
+        float64 clearance (9 bytes in two) kept the traversal waiting on memory
+        (benchmarks/reports/2026-12-18-ray-cast-field.md)."""
+        if "traversal" not in self._cache:
+            field = np.minimum(np.floor(self._clearance()), 127.0).astype(np.int8)
+            field[self.occupied] = -1
+            field.setflags(write=False)
+            self._cache["traversal"] = field
+        return self._cache["traversal"]
+
     # ---- ray casting -------------------------------------------------------------------------
     def cast_rays(
         self, origins: np.ndarray, angles: np.ndarray, max_range: float, accelerate: bool = True

@@ -2,7 +2,8 @@
 
 - ``cast_panoramas``: exact first-hit grid traversal (Amanatides & Woo 1987) from cell centres
   at B bearings, jumping through free space on the clearance field as ``raycast.cast_grid``
-  does; fills ``PanoramaCache`` rows.
+  does (on a one-byte lower bound of it, ``MaterialMap._traversal_field``); fills
+  ``PanoramaCache`` rows.
 - ``gather_offset``: the panorama entry under each particle's beam.
 - ``sum_rows``: sum over readings r of ``table[r, category[i, r]]``: the log-likelihood (or sum
   of cubes) of a categorical sensor model.
@@ -71,9 +72,13 @@ _JUMP_MARGIN = 0.01  # cells, as raycast._JUMP_MARGIN
 if numba is not None:
 
     @numba.njit(cache=True)
-    def _cast_one(occupied, clearance, x, y, dx, dy, max_cells):
-        """Entry distance [cells] and (col, row) of the first occupied cell, or (-1, -1, -1)."""
-        h, w = occupied.shape
+    def _cast_one(field, x, y, dx, dy, max_cells):
+        """Entry distance [cells] and (col, row) of the first occupied cell, or (-1, -1, -1).
+
+        field: MaterialMap._traversal_field, -1 on occupied cells, else a lower bound on the
+        clearance in cells.
+        """
+        h, w = field.shape
         sx = 1 if dx > 0 else -1
         sy = 1 if dy > 0 else -1
         t = 0.0
@@ -82,9 +87,10 @@ if numba is not None:
         while True:
             if ix < 0 or iy < 0 or ix >= w or iy >= h:
                 return -1.0, -1, -1
-            if occupied[iy, ix]:
+            clearance = field[iy, ix]
+            if clearance < 0:
                 return t, ix, iy
-            jump = clearance[iy, ix] - _SQRT2 - _JUMP_MARGIN
+            jump = clearance - _SQRT2 - _JUMP_MARGIN
             if jump >= 1.0:
                 # Every point within `jump` of this cell is free: skip ahead, then find the cell.
                 t += jump
@@ -109,30 +115,24 @@ if numba is not None:
                 return -1.0, -1, -1
 
     @numba.njit(cache=True, parallel=True)
-    def cast_panoramas(
-        occupied,
-        clearance,
-        material_id,
-        cells,
-        bins,
-        angle_offset,
-        max_cells,
-        ranges_out,
-        material_out,
-    ):
+    def cast_panoramas(field, material_id, cells, bins, angle_offset, max_cells, ranges_out,
+                       material_out):  # fmt: skip
         """Cast ``bins`` rays (at b * 2 pi / bins + angle_offset) from each cell (K, 2)'s centre.
 
-        ranges_out (K, bins) float64 [cells], -1 for no hit; material_out (K, bins) int.
+        field: MaterialMap._traversal_field; ranges_out (K, bins) float64 [cells], -1 for no
+        hit; material_out (K, bins) int. The bins' directions once per call (a cos and a sin
+        per ray were a sixth of the cast).
         """
         step = 2.0 * math.pi / bins
+        cos_b, sin_b = np.empty(bins), np.empty(bins)
+        for b in range(bins):
+            a = b * step + angle_offset
+            cos_b[b], sin_b[b] = math.cos(a), math.sin(a)
         for k in numba.prange(cells.shape[0]):  # cells are independent: both cores
             x = cells[k, 0] + 0.5
             y = cells[k, 1] + 0.5
             for b in range(bins):
-                a = b * step + angle_offset
-                t, ix, iy = _cast_one(
-                    occupied, clearance, x, y, math.cos(a), math.sin(a), max_cells
-                )
+                t, ix, iy = _cast_one(field, x, y, cos_b[b], sin_b[b], max_cells)
                 ranges_out[k, b] = t
                 material_out[k, b] = material_id[iy, ix] if ix >= 0 else -1
 

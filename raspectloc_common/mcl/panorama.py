@@ -247,7 +247,7 @@ class PanoramaCache:
         ranges = np.empty((cells.shape[0], self.bins))
         material = np.empty((cells.shape[0], self.bins), dtype=np.int64)
         _kernels.cast_panoramas(
-            grid.occupied, grid._clearance(), grid.material_id, np.ascontiguousarray(cells, dtype=np.int64),
+            grid._traversal_field(), grid.material_id, np.ascontiguousarray(cells, dtype=np.int64),
             self.bins, CAST_ANGLE_OFFSET, self.max_range / grid.resolution, ranges, material,
         )  # fmt: skip
         ranges = np.where(ranges >= 0, ranges * grid.resolution, np.inf)

@@ -32,6 +32,33 @@ def test_panoramas_match_exact_ray_casting(room, monkeypatch, compiled):
     np.testing.assert_allclose(ranges, ref_range, atol=6e-4)  # stored in mm
 
 
+@pytest.mark.skipif(not _kernels.available, reason="numba not installed")
+def test_compiled_casts_in_a_hall_wider_than_the_one_byte_clearance(room):
+    """A hall 30 m across at 5 cm (clearance up to 200 cells, the one-byte field caps it at
+    127) with pillars: the compiled panoramas against the numpy traversal on the exact
+    clearance (materials equal, ranges to the stored millimetre)."""
+    from raspectloc_common.material_map import MaterialMap
+
+    h = w = 600
+    lid = np.full((h, w), -1, dtype=np.int32)
+    lid[0, :], lid[-1, :], lid[:, 0], lid[:, -1] = 0, 1, 2, 3
+    lid[290:300, 100:110] = 1  # pillars: hits nearer than the walls
+    lid[400:405, 350:352] = 2
+    hall = MaterialMap(0.05, (0.0, 0.0, 0.0), lid, room.materials, room.spectra,
+                       room.spectrum_names, room.axis)  # fmt: skip
+    assert int(hall._traversal_field().max()) == 127 and hall._clearance().max() > 200
+    rng = np.random.default_rng(4)
+    free = hall.free_cells()
+    cells = free[rng.choice(len(free), 30, replace=False)]
+    cache = PanoramaCache(hall, bins=360, max_range=20.0)
+    slots = cache.slots(hall.cell_to_world(cells))
+    angles = np.broadcast_to(np.arange(360) * np.pi / 180, (30, 360))
+    ref_range, ref_material = _reference(hall, cells, 360, 20.0)
+    np.testing.assert_array_equal(cache.gather_material(slots[:, None], angles), ref_material)
+    np.testing.assert_allclose(cache.gather_range(slots[:, None], angles), ref_range, atol=6e-4)
+    assert np.isfinite(ref_range).mean() > 0.5  # most rays reach a wall or a pillar
+
+
 def test_cells_are_cast_once_and_obstacles_never(room):
     cache = PanoramaCache(room, bins=90, max_range=12.0)
     xy = np.array([[1.05, 1.05], [1.07, 1.02], [-0.05, 3.0], [50.0, 50.0]])
