@@ -10,6 +10,8 @@ then use the numpy versions, which give the same results.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:
@@ -56,7 +58,7 @@ if numba is not None:
                 lo = s
             else:  # p is the least value left: split off the values equal to it
                 e = _partition(a, s, hi, p, False)
-                if k < e:
+                if k < e or e == lo:  # e == lo: p is NaN (no value compares), stop there
                     return p
                 lo = e
         return a[lo]
@@ -317,6 +319,22 @@ if numba is not None:
                 x[i] *= inv
         else:
             x[:] = 0.0
+
+    @numba.njit(cache=True)
+    def signal_mask(y: np.ndarray) -> np.ndarray:
+        """bool (k,): rows of y (k, n) with a value > 0 and none NaN or infinite, in one pass
+        without temporaries (numpy's any and all made two (k, n) arrays: 0.15-0.2 ms of a
+        361 x 512 scan)."""
+        k, n = y.shape
+        out = np.empty(k, dtype=np.bool_)
+        for r in range(k):
+            positive, finite = False, True
+            for i in range(n):
+                v = y[r, i]
+                positive |= v > 0.0
+                finite &= math.isfinite(v)
+            out[r] = positive and finite
+        return out
 
     def pipeline_rows(y, spike_args, qt, max_iter, tol, clip, norm) -> np.ndarray:
         """despike -> modpoly (skipped when qt has no rows) -> clip -> normalise, per row.

@@ -335,6 +335,8 @@ def signal_rows(spectra: np.ndarray) -> np.ndarray:
     """bool (k,): the rows of ``spectra`` (k, n) with a positive value and no NaN or
     infinity, the rows a similarity function can compare."""
     y = np.asarray(spectra, dtype=np.float64)
+    if y.ndim == 2 and _compiled().available:
+        return _compiled().signal_mask(np.ascontiguousarray(y))
     return np.any(y > 0, axis=1) & np.all(np.isfinite(y), axis=1)
 
 

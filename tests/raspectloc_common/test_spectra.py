@@ -258,9 +258,13 @@ def test_default_removes_broad_fluorescence():
     assert np.sqrt(np.mean((out3.mean(axis=0) - peaks) ** 2)) / peaks.max() > rms
 
 
-def test_signal_rows():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_signal_rows(compiled, monkeypatch):
     from raspectloc_common.spectra import signal_rows
 
+    if compiled and not _spectra_kernels.available:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(_spectra_kernels, "available", compiled)
     y = np.random.default_rng(3).uniform(0, 1, (7, 12))
     y[1] = 0.0
     y[2, 5] = np.nan
@@ -272,6 +276,30 @@ def test_signal_rows():
     expect = np.array([True, False, False, False, False, True, False])
     np.testing.assert_array_equal(signal_rows(y), expect)
     assert signal_rows(np.zeros((0, 12))).shape == (0,)
+    # Against numpy's formula on rows of every kind, a non-contiguous view among them.
+    rng = np.random.default_rng(4)
+    z = rng.choice([-1.0, 0.0, 0.0, 0.0, 2.0, np.nan, np.inf, -np.inf, 5e-324], (500, 9),
+                   p=[0.1, 0.5, 0.1, 0.1, 0.1, 0.02, 0.02, 0.02, 0.04])  # fmt: skip
+    for view in (z, z[::2, 1:]):
+        expect = np.any(view > 0, axis=1) & np.all(np.isfinite(view), axis=1)
+        np.testing.assert_array_equal(signal_rows(view), expect)
+
+
+@needs_numba
+def test_kernel_median_and_despike_end_on_nan():
+    """Callers validate spectra first (Preprocessor.apply raises on NaN), but a NaN that gets
+    through must not hang the select (it once looped for ever on a NaN pivot). In a child
+    process: a compiled loop holds the GIL, so no thread here could time it out."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from raspectloc_common import _spectra_kernels as k; "
+            "row = np.full(511, np.nan); row[::3] = 1.0; k._median(row.copy(), 511); "
+            "print(k.despike_rows(row[None, :].copy(), 8.0, 3, 3).shape)")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "(1, 511)"
 
 
 def test_normalise_modes_and_zero_rows():
