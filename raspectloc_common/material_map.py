@@ -248,7 +248,7 @@ class MaterialMap:
         it is still a lower bound, so a jump on it stays in free space and the traversal meets
         the same first obstacle; one byte per cell in one array, where the occupancy grid and the
         float64 clearance (9 bytes in two) kept the traversal waiting on memory
-        (benchmarks/reports/2026-12-18-ray-cast-field.md)."""
+        (benchmarks/reports/2026-12-18-hot-paths-cast.md)."""
         if "traversal" not in self._cache:
             field = np.minimum(np.floor(self._clearance()), 127.0).astype(np.int8)
             field[self.occupied] = -1
