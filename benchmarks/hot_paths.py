@@ -93,6 +93,9 @@ def cases(
         out.append((f"similarity likelihood: {name}", "361 x 8",
                     lambda s=sim: s._likelihood_numpy(processed),
                     lambda s=sim: s.likelihood(processed, validate=False), True))  # fmt: skip
+    out.append(("signal rows (numpy any/all / one compiled pass)", "361 x 512",
+                lambda: np.any(processed > 0, axis=1) & np.all(np.isfinite(processed), axis=1),
+                lambda: _spectra_kernels.signal_mask(processed), True))  # fmt: skip
     qt = pre._baseline.qt
     padded = np.vstack([qt, np.zeros((1, qt.shape[1]))])  # the same baseline, generic loops
     it, tol = pre.params.baseline.iterations, pre.params.baseline.tol

@@ -323,8 +323,8 @@ if numba is not None:
     @numba.njit(cache=True)
     def signal_mask(y: np.ndarray) -> np.ndarray:
         """bool (k,): rows of y (k, n) with a value > 0 and none NaN or infinite, in one pass
-        without temporaries (numpy's any and all made two (k, n) arrays: 0.15-0.2 ms of a
-        361 x 512 scan)."""
+        without temporaries (numpy's any and all made two (k, n) arrays;
+        benchmarks/reports/2026-12-18-hot-paths-cast.md has both)."""
         k, n = y.shape
         out = np.empty(k, dtype=np.bool_)
         for r in range(k):
