@@ -269,8 +269,9 @@ def main(argv: list[str] | None = None) -> int:
         "particle, the kernel's loop before particles shared sums (the same sums bit for bit), "
         "over the scan's 361 bearings and a random (361, 9) table; panorama cast: the kernel "
         "before 2026-12-18 (occupancy grid and float64 clearance, a cos and a sin per ray; the "
-        "same rows on CVSSP, tests/raspectloc_common/mcl/test_panorama.py against the numpy "
-        "traversal) from 500 free cells within 3 m of (20, 10); modpoly: the compiled generic loops with a zero basis row added "
+        "same rows, checked by hand on 7.2 M CVSSP rays; tests/raspectloc_common/mcl/"
+        "test_panorama.py checks the kernel against the numpy traversal) from 500 free cells "
+        "within 3 m of (20, 10); modpoly: the compiled generic loops with a zero basis row added "
         "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
         "an upper bound of their cost)",
         f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "

@@ -193,6 +193,25 @@ if numba is not None:
             acc += table[r, row[b] + 1]
         return acc
 
+    @numba.njit(cache=True, inline="always")
+    def _table_size(n):
+        """Size of an open-addressing table for up to n keys: a power of two, at least 16 and
+        2 n (half full at most, so probes stay short and an empty slot always exists)."""
+        size = 16
+        while size < 2 * n:
+            size *= 2
+        return size
+
+    @numba.njit(cache=True, inline="always")
+    def _probe(keys, key):
+        """Index of ``key`` (>= 0) in ``keys`` (-1: empty; size a power of two, never full), or
+        of the empty slot where it goes: multiplicative hash, linear probing."""
+        mask = keys.size - 1
+        h = (key * 0x9E3779B1) & mask
+        while keys[h] != -1 and keys[h] != key:
+            h = (h + 1) & mask
+        return h
+
     # A particle's bins int(yaw_pos + bearing_pos[r]) are, in exact arithmetic, floor(yaw_pos)
     # + floor(bearing_pos[r]) + [f + frac(bearing_pos[r]) >= 1] with f = frac(yaw_pos): they
     # depend on the particle only through (its cell, floor(yaw_pos), how many thresholds
@@ -214,11 +233,8 @@ if numba is not None:
     def _memo_block(panorama, slots, yaws, bin_width, bearing_pos, thresholds, table, none,
                     out, lo, hi):  # fmt: skip
         n, bins, r_count = hi - lo, panorama.shape[1], bearing_pos.shape[0]
-        size = 16
-        while size < 2 * n:
-            size *= 2
-        keys = np.full(size, -1, dtype=np.int64)
-        sums = np.empty(size)
+        keys = np.full(_table_size(n), -1, dtype=np.int64)
+        sums = np.empty(keys.size)
         shared = True  # False once most particles turn out to have bins of their own
         seen = distinct = 0
         for i in range(lo, hi):
@@ -239,9 +255,7 @@ if numba is not None:
                 out[i] = _panorama_row_sum(panorama[s], yaw_pos, bearing_pos, table)
                 continue
             key = (s * (bins + 1) + int(whole)) * (r_count + 1) + k
-            h = (key * 0x9E3779B1) & (size - 1)  # open addressing, linear probing
-            while keys[h] != -1 and keys[h] != key:
-                h = (h + 1) & (size - 1)
+            h = _probe(keys, key)
             if keys[h] == -1:
                 keys[h] = key
                 sums[h] = _panorama_row_sum(panorama[s], yaw_pos, bearing_pos, table)
@@ -353,15 +367,18 @@ if numba is not None:
         return row, col
 
     @numba.njit(cache=True)
-    def _first_uncast_block(flat, w, h, origin_x, origin_y, resolution, poses, offsets, lo, hi,
-                            found, table):  # fmt: skip
+    def _list_uncast(flat, w, h, origin_x, origin_y, resolution, poses, offsets, lo, hi, found,
+                     seen, mark):  # fmt: skip
         """The distinct cells with slot -1 under particles lo..hi-1 ⊕ every offset, in order of
         their first occurrence (particle, then reading), into ``found``; returns how many, or
-        -1 when there are more than found.size. ``table``: scratch open-addressing set
-        (size a power of two, at least 2 * found.size, so it never fills); reads ``flat``
-        only."""
-        table[:] = -1
-        mask = table.size - 1
+        -1 when there are more than found.size.
+
+        mark: set each listed cell's slot to QUEUED (which keeps it from being listed twice);
+        else ``flat`` is only read and ``seen``, an open-addressing set (``_table_size`` of
+        found.size), keeps the cells listed, so that blocks can search on several threads.
+        """
+        if not mark:
+            seen[:] = -1
         k = 0
         for i in range(lo, hi):
             x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
@@ -372,48 +389,31 @@ if numba is not None:
                 cell = row * w + col
                 if row < 0 or flat[cell] != -1:
                     continue
-                j = (cell * 2654435761) & mask  # Knuth's multiplicative hash
-                while table[j] != -1 and table[j] != cell:
-                    j = (j + 1) & mask
-                if table[j] == cell:
-                    continue
+                if mark:
+                    flat[cell] = QUEUED
+                else:
+                    j = _probe(seen, cell)
+                    if seen[j] == cell:
+                        continue
+                    seen[j] = cell
                 if k == found.size:
                     return -1
-                table[j] = cell
                 found[k] = cell
                 k += 1
         return k
 
     @numba.njit(cache=True, parallel=True)
-    def _first_uncast_parallel(flat, w, h, origin_x, origin_y, resolution, poses, offsets,
-                               blocks, capacity):  # fmt: skip
+    def _list_uncast_parallel(flat, w, h, origin_x, origin_y, resolution, poses, offsets, blocks,
+                              capacity):  # fmt: skip
         n = poses.shape[0]
         found = np.empty((blocks, capacity), dtype=np.int64)
         counts = np.empty(blocks, dtype=np.int64)
-        size = 1 << max(4, int(math.ceil(math.log2(4 * capacity))))  # a quarter full at most
-        for b in numba.prange(blocks):  # reads only: each block its own list
-            table = np.empty(size, dtype=np.int64)
-            counts[b] = _first_uncast_block(flat, w, h, origin_x, origin_y, resolution, poses,
-                                            offsets, b * n // blocks, (b + 1) * n // blocks,
-                                            found[b], table)  # fmt: skip
+        for b in numba.prange(blocks):  # reads only: each block its own list and set
+            seen = np.empty(_table_size(capacity), dtype=np.int64)
+            counts[b] = _list_uncast(flat, w, h, origin_x, origin_y, resolution, poses, offsets,
+                                     b * n // blocks, (b + 1) * n // blocks, found[b], seen,
+                                     False)  # fmt: skip
         return found, counts
-
-    @numba.njit(cache=True)
-    def _cells_to_cast_serial(flat, w, h, origin_x, origin_y, resolution, poses, offsets, out):
-        """``cells_to_cast`` in one pass: list and mark each cell at its first occurrence."""
-        k = 0
-        for i in range(poses.shape[0]):
-            x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
-            c, s = math.cos(yaw), math.sin(yaw)
-            for r in range(offsets.shape[0]):
-                row, col = _sensor_cell(x, y, c, s, offsets[r, 0], offsets[r, 1], origin_x,
-                                        origin_y, resolution, w, h)  # fmt: skip
-                cell = row * w + col
-                if row >= 0 and flat[cell] == -1:
-                    flat[cell] = QUEUED
-                    out[k] = cell
-                    k += 1
-        return k
 
     def cells_to_cast(slot_grid, origin_x, origin_y, resolution, poses, offsets, out,
                       blocks=None, capacity=BLOCK_CELLS):  # fmt: skip
@@ -437,12 +437,13 @@ if numba is not None:
             poses_count = n * offsets.shape[0]
             blocks = min(numba.get_num_threads(), max(poses_count // CELLS_PARALLEL_MIN, 1))
         if blocks > 1:
-            found, counts = _first_uncast_parallel(flat, w, h, origin_x, origin_y, resolution,
-                                                   poses, offsets, blocks, capacity)  # fmt: skip
+            found, counts = _list_uncast_parallel(flat, w, h, origin_x, origin_y, resolution,
+                                                  poses, offsets, blocks, capacity)  # fmt: skip
             if counts.min() >= 0:
                 return _merge_first(flat, found, counts, out)
-        return _cells_to_cast_serial(flat, w, h, origin_x, origin_y, resolution, poses, offsets,
-                                     out)  # fmt: skip
+        # out holds a cell per sensor pose or per map cell, so one pass never runs out of room.
+        return _list_uncast(flat, w, h, origin_x, origin_y, resolution, poses, offsets, 0, n, out,
+                            np.empty(0, dtype=np.int64), True)  # fmt: skip
 
     @numba.njit(cache=True)
     def _merge_first(flat, found, counts, out):
