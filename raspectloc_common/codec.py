@@ -200,11 +200,19 @@ def _decode_counts(value: Any, where: str) -> np.ndarray:
     plain = _decode_array({k: value[k] for k in ("dtype", "shape", "data")}, where, ("<u2",), 2)
     shape = plain.shape
     planes = np.frombuffer(value["data"], dtype=np.uint8).reshape(2, -1)
-    words = np.ascontiguousarray(planes.T).view("<u2").reshape(shape)
+    # The two planes joined by whole-array passes: a transposing copy (planes.T) moves one
+    # byte at a time and took 1.6 ms for a 361 x 512 scan, these 0.1 ms.
+    words = planes[1].astype("<u2")
+    words <<= 8
+    words |= planes[0]
+    words = words.reshape(shape)
     if value["layout"] == BYTE_PLANES:
         return words
-    steps = (words >> 1) ^ (0 - (words & 1))  # zigzag undone (uint16: 0 - 1 is 0xFFFF)
-    return np.cumsum(steps, axis=1, dtype="<u2")  # modulo 2^16, as encoded
+    sign = words & 1
+    np.negative(sign, out=sign)  # 0 or 0xFFFF (uint16 arithmetic)
+    words >>= 1
+    words ^= sign  # zigzag undone
+    return np.cumsum(words, axis=1, dtype="<u2", out=words)  # modulo 2^16, as encoded
 
 
 BYTE_PLANES = "byteplanes"

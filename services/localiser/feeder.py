@@ -404,13 +404,19 @@ def scan_problem(msg: ProbeScan) -> str | None:
         return "bearings"
     if np.any(msg.ranges > MAX_RANGE_M):  # NaN (no range) compares False
         return "ranges"
-    if msg.spectra.size:
-        magnitude = np.abs(msg.spectra.astype(np.float64))
-        # Subnormal counts (below the smallest normal double, 2.2e-308): the preprocessor's
-        # normalising sum of them underflows and turns the spectrum into inf.
-        tiny = (magnitude > 0) & (magnitude < np.finfo(np.float64).tiny)
-        if float(magnitude.max()) > MAX_ABS_COUNTS or bool(tiny.any()):
+    spectra = msg.spectra
+    if spectra.size:
+        # The largest |count| from the minimum and the maximum: two passes without the float64
+        # copy and its |x| (1-2 ms for a 361 x 512 scan of uint16 counts).
+        if max(-float(spectra.min()), float(spectra.max())) > MAX_ABS_COUNTS:
             return "spectra"
+        # Subnormal counts (below the smallest normal double, 2.2e-308): the preprocessor's
+        # normalising sum of them underflows and turns the spectrum into inf. Only float64
+        # holds them: integers and float32's nonzero values are larger.
+        if spectra.dtype.kind == "f" and spectra.dtype.itemsize >= 8:
+            magnitude = np.abs(spectra)
+            if bool(((magnitude > 0) & (magnitude < np.finfo(np.float64).tiny)).any()):
+                return "spectra"
     if max(abs(msg.axis.min), abs(msg.axis.max)) > MAX_ABS_WAVENUMBER:
         return "axis"
     return None

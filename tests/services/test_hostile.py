@@ -180,6 +180,12 @@ def test_scan_lidar_and_set_pose_bounds():
     assert scan_problem(_scan(spectra=np.full((3, 4), -1e16))) == "spectra"
     assert scan_problem(_scan(spectra=np.full((3, 4), 5e-324))) == "spectra"  # subnormal
     assert scan_problem(_scan(spectra=np.zeros((3, 4)))) is None
+    # Every dtype the wire carries: uint16 counts at their extremes, float32 beyond the bound,
+    # and float32's smallest subnormal (a normal double: no underflow in the preprocessor).
+    assert scan_problem(_scan(spectra=np.full((3, 4), 65535, np.uint16))) is None
+    assert scan_problem(_scan(spectra=np.full((3, 4), 3e38, np.float32))) == "spectra"
+    assert scan_problem(_scan(spectra=np.full((3, 4), 1e-45, np.float32))) is None
+    assert scan_problem(_scan(spectra=np.full((3, 4), -2**62, np.int64))) == "spectra"
     wide = SpectralAxis(np.array([0.0, 1e6, 2e6, 3e6]))
     assert scan_problem(_scan(axis=wide)) == "axis"
     k = MAX_READINGS + 1
