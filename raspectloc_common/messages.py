@@ -155,7 +155,9 @@ def _covariance(name: str, value: Any) -> np.ndarray:
         raise ValueError(f"{name}: expected shape (3, 3), got {cov.shape}")
     _finite(name, cov)
     scale = 1.0 + float(np.max(np.abs(cov)))
-    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * scale):
+    # np.allclose(cov, cov.T, rtol=0, atol=...) in one reduction: allclose's general form
+    # was 70 % of building a PoseEstimate (about 150 us, 50 times a second per robot).
+    if float(np.max(np.abs(cov - cov.T))) > 1e-9 * scale:
         raise ValueError(f"{name}: expected a symmetric matrix, got {cov.tolist()}")
     if np.any(np.diag(cov) < 0):
         raise ValueError(f"{name}: variances (diagonal) must be >= 0, got {np.diag(cov).tolist()}")

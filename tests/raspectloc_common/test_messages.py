@@ -152,6 +152,28 @@ def test_covariance_rejects(cov, pattern):
         )
 
 
+def _pose_with(cov: np.ndarray) -> m.PoseEstimate:
+    return m.PoseEstimate(pose=m.Pose2D(0, 0, 0), covariance=cov, particle_count=1,
+                          converged=False, update_stamp_ns=0)  # fmt: skip
+
+
+def test_covariance_symmetry_tolerance_is_numpys_allclose():
+    # Rounding noise passes, more does not, exactly where np.allclose(cov, cov.T, rtol=0,
+    # atol=1e-9 * (1 + max|cov|)) puts the edge (1 + max|cov| = 5 here).
+    verdicts = []
+    for gap in (0.0, 0.99e-9, 1.01e-9, 1e-6, -1e-6):
+        cov = np.diag([4.0, 2.0, 1.0])
+        cov[0, 2] += gap * 5.0
+        symmetric = np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * 5.0)
+        verdicts.append(symmetric)
+        if symmetric:
+            assert np.array_equal(_pose_with(cov).covariance, cov)
+        else:
+            with pytest.raises(ValueError, match="expected a symmetric matrix"):
+                _pose_with(cov)
+    assert verdicts == [True, True, False, False, False]  # both sides of the edge
+
+
 def test_pose_and_twist_reject_non_finite():
     with pytest.raises(ValueError, match="pose.yaw: expected a finite number, got inf"):
         m.Pose2D(0.0, 0.0, float("inf"))

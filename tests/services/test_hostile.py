@@ -185,7 +185,7 @@ def test_scan_lidar_and_set_pose_bounds():
     assert scan_problem(_scan(spectra=np.full((3, 4), 65535, np.uint16))) is None
     assert scan_problem(_scan(spectra=np.full((3, 4), 3e38, np.float32))) == "spectra"
     assert scan_problem(_scan(spectra=np.full((3, 4), 1e-45, np.float32))) is None
-    assert scan_problem(_scan(spectra=np.full((3, 4), -2**62, np.int64))) == "spectra"
+    assert scan_problem(_scan(spectra=np.full((3, 4), -(2**62), np.int64))) == "spectra"
     wide = SpectralAxis(np.array([0.0, 1e6, 2e6, 3e6]))
     assert scan_problem(_scan(axis=wide)) == "axis"
     k = MAX_READINGS + 1
