@@ -152,6 +152,7 @@ def cases(
                 lambda: _kernels.cast_panoramas(grid._traversal_field(), *cast_args), True))  # fmt: skip
     cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.02, 0.0], [0.0, 0.0, 0.01]])
     estimate = PoseEstimate(np.zeros(3), cov)
+    out += _message_cases(scenario.scan(3), grid.axis, cov)
     out.append(("position std (numpy eigvalsh / closed form)", "one estimate",
                 lambda: float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))),
                 lambda: estimate.position_std, True))  # fmt: skip
@@ -220,6 +221,88 @@ def _panorama_sum_per_particle(panorama, slots, yaws, bearings, bin_width, table
     return out
 
 
+def _message_cases(readings, axis, cov) -> list:
+    """The localiser's per-message work on the same scan as a ProbeScan of uint16 counts: its
+    decode, its bounds check, and building a PoseEstimate (50 a second per robot)."""
+    from raspectloc_common import codec
+    from raspectloc_common import messages as m
+    from services.localiser.feeder import scan_problem
+
+    spectra = m.integer_counts(np.where(readings.has_spectrum[:, None], readings.spectra, 0.0)
+                               .astype(np.float32))  # fmt: skip
+    scan = m.ProbeScan(stamps_ns=(readings.stamps * 1e9).astype(np.int64),
+                       bearings=readings.bearings, ranges=readings.ranges, spectra=spectra,
+                       has_spectrum=readings.has_spectrum, axis=axis, integration_time_s=0.1,
+                       laser_power_mw=100.0)  # fmt: skip
+    wire = codec._encode_counts(scan.spectra)
+
+    def pose() -> m.PoseEstimate:
+        return m.PoseEstimate(pose=m.Pose2D(1.0, 2.0, 0.3), covariance=cov, particle_count=1000,
+                              converged=True, update_stamp_ns=1)  # fmt: skip
+
+    def pose_before() -> m.PoseEstimate:
+        saved, m._covariance = m._covariance, _covariance_before
+        try:
+            return pose()
+        finally:
+            m._covariance = saved
+
+    return [
+        ("scan counts decode, uint16 delta planes (transposing copy / shifts, zigzag in place)",
+         f"{spectra.shape[0]} x {spectra.shape[1]}", lambda: _decode_counts_before(wire),
+         lambda: codec._decode_counts(wire, "spectra"), True),
+        ("scan bounds check (float64 copy and its absolute value / minimum and maximum)",
+         f"{spectra.shape[0]} x {spectra.shape[1]}", lambda: _scan_problem_before(scan),
+         lambda: scan_problem(scan), True),
+        ("PoseEstimate built (np.allclose symmetry / one reduction)", "one message",
+         pose_before, pose, True),
+    ]  # fmt: skip
+
+
+def _decode_counts_before(wire: dict) -> np.ndarray:
+    """codec._decode_counts before 2026-12-18 (session 3), for its row."""
+    planes = np.frombuffer(wire["data"], dtype=np.uint8).reshape(2, -1)
+    words = np.ascontiguousarray(planes.T).view("<u2").reshape(wire["shape"])
+    steps = (words >> 1) ^ (0 - (words & 1))
+    return np.cumsum(steps, axis=1, dtype="<u2")
+
+
+def _scan_problem_before(msg) -> str | None:
+    """services.localiser.feeder.scan_problem before 2026-12-18 (session 3), for its row."""
+    from services.localiser import feeder as f
+
+    if msg.n_readings > f.MAX_READINGS:
+        return "readings"
+    if np.any(np.abs(msg.bearings) > f.MAX_ABS_ANGLE_RAD):
+        return "bearings"
+    if np.any(msg.ranges > f.MAX_RANGE_M):
+        return "ranges"
+    if msg.spectra.size:
+        magnitude = np.abs(msg.spectra.astype(np.float64))
+        tiny = (magnitude > 0) & (magnitude < np.finfo(np.float64).tiny)
+        if float(magnitude.max()) > f.MAX_ABS_COUNTS or bool(tiny.any()):
+            return "spectra"
+    if max(abs(msg.axis.min), abs(msg.axis.max)) > f.MAX_ABS_WAVENUMBER:
+        return "axis"
+    return None
+
+
+def _covariance_before(name: str, value) -> np.ndarray:
+    """messages._covariance before 2026-12-18 (session 3): np.allclose for the symmetry."""
+    from raspectloc_common import messages as m
+
+    cov = m._array(name, value, "iuf", np.float64, 2)
+    if cov.shape != (3, 3):
+        raise ValueError(f"{name}: expected shape (3, 3), got {cov.shape}")
+    m._finite(name, cov)
+    scale = 1.0 + float(np.max(np.abs(cov)))
+    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * scale):
+        raise ValueError(f"{name}: expected a symmetric matrix")
+    if np.any(np.diag(cov) < 0):
+        raise ValueError(f"{name}: variances (diagonal) must be >= 0")
+    return cov
+
+
 def _normalised_before(log_w: np.ndarray) -> tuple[float, np.ndarray]:
     """The weight normalisation of the filter before 2026-12-18 (for its row)."""
     total = float(np.logaddexp.reduce(log_w))
@@ -273,7 +356,10 @@ def main(argv: list[str] | None = None) -> int:
         "test_panorama.py checks the kernel against the numpy traversal) from 500 free cells "
         "within 3 m of (20, 10); modpoly: the compiled generic loops with a zero basis row added "
         "(the same baseline through the loops that ran before, with 7 rows instead of 6, so "
-        "an upper bound of their cost)",
+        "an upper bound of their cost); the three message rows (no numba in either form): the "
+        "scan as the probe sends it (uint16 counts in delta byte planes) decoded, bounds-checked "
+        "as the localiser does on arrival, and a PoseEstimate built, each against the code "
+        "before 2026-12-18's third session (copied into this script)",
         f"- per cell: min / median [ms] of {args.repeats} calls after a warm-up; threads: "
         f"numba's thread count (1, and {cores}: every core)",
         f"- raw results: `{raw.name}`",

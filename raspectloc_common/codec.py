@@ -200,8 +200,9 @@ def _decode_counts(value: Any, where: str) -> np.ndarray:
     plain = _decode_array({k: value[k] for k in ("dtype", "shape", "data")}, where, ("<u2",), 2)
     shape = plain.shape
     planes = np.frombuffer(value["data"], dtype=np.uint8).reshape(2, -1)
-    # The two planes joined by whole-array passes: a transposing copy (planes.T) moves one
-    # byte at a time and took 1.6 ms for a 361 x 512 scan, these 0.1 ms.
+    # The two planes joined by whole-array shifts: a transposing copy (planes.T) moves one
+    # byte at a time (the whole decode of a 361 x 512 scan 1.5 -> 0.65 ms with this and the
+    # in-place zigzag; benchmarks/reports/2026-12-18-hot-paths-messages.md).
     words = planes[1].astype("<u2")
     words <<= 8
     words |= planes[0]

@@ -156,7 +156,8 @@ def _covariance(name: str, value: Any) -> np.ndarray:
     _finite(name, cov)
     scale = 1.0 + float(np.max(np.abs(cov)))
     # np.allclose(cov, cov.T, rtol=0, atol=...) in one reduction: allclose's general form
-    # was 70 % of building a PoseEstimate (about 150 us, 50 times a second per robot).
+    # was half of building a PoseEstimate, 50 times a second per robot (80 -> 43 us;
+    # benchmarks/reports/2026-12-18-hot-paths-messages.md).
     if float(np.max(np.abs(cov - cov.T))) > 1e-9 * scale:
         raise ValueError(f"{name}: expected a symmetric matrix, got {cov.tolist()}")
     if np.any(np.diag(cov) < 0):

@@ -407,7 +407,8 @@ def scan_problem(msg: ProbeScan) -> str | None:
     spectra = msg.spectra
     if spectra.size:
         # The largest |count| from the minimum and the maximum: two passes without the float64
-        # copy and its |x| (1-2 ms for a 361 x 512 scan of uint16 counts).
+        # copy and its |x| (0.23 -> 0.03 ms for a 361 x 512 scan of uint16 counts;
+        # benchmarks/reports/2026-12-18-hot-paths-messages.md).
         if max(-float(spectra.min()), float(spectra.max())) > MAX_ABS_COUNTS:
             return "spectra"
         # Subnormal counts (below the smallest normal double, 2.2e-308): the preprocessor's
