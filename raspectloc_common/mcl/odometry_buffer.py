@@ -39,9 +39,10 @@ class OdometryBuffer:
     @property
     def span(self) -> tuple[float, float] | None:
         """(oldest, newest) stamp [s], or None when empty."""
-        if self._hi == self._lo:
+        if not len(self):
             return None
-        return float(self._stamp_rows[self._lo]), float(self._stamp_rows[self._hi - 1])
+        held = self._stamps
+        return float(held[0]), float(held[-1])
 
     def add(self, stamps: np.ndarray | float, poses: np.ndarray) -> None:
         """Append samples: ``stamps`` (K,) [s] increasing and newer than the buffer, ``poses`` (K, 3)."""
@@ -53,7 +54,7 @@ class OdometryBuffer:
             raise ValueError("odometry: stamps and poses must be finite")
         if stamps.size == 0:
             return
-        empty = self._hi == self._lo
+        empty = not len(self)
         previous = -np.inf if empty else self._stamp_rows[self._hi - 1]
         if stamps[0] <= previous or (stamps.size > 1 and bool((np.diff(stamps) <= 0).any())):
             raise ValueError(
@@ -88,11 +89,11 @@ class OdometryBuffer:
 
     def covers(self, stamps: np.ndarray) -> bool:
         """True when every stamp lies within the buffered span."""
-        if self._hi == self._lo:
+        span = self.span
+        if span is None:
             return False
         stamps = np.asarray(stamps)
-        lo, hi = self._stamp_rows[self._lo], self._stamp_rows[self._hi - 1]
-        return bool(stamps.min() >= lo and stamps.max() <= hi)
+        return bool(stamps.min() >= span[0] and stamps.max() <= span[1])
 
     def at(self, stamps: np.ndarray) -> np.ndarray:
         """Interpolated poses (K, 3) at ``stamps`` (K,); ValueError outside the span."""
