@@ -127,7 +127,18 @@ def format_summary(summary: RunSummary) -> str:
         ("scans", f"{d.get('scans_received', '?')} received, {d.get('scans_processed', '?')} processed, "
                   f"{d.get('scans_dropped', '?')} dropped, {d.get('updates', '?')} filter updates"),
         ("latency scan -> pose", "n/a" if lat.size == 0 else
-            f"p50 {1e3 * np.percentile(lat, 50):.0f} ms, p99 {1e3 * np.percentile(lat, 99):.0f} ms"),
+            f"p50 {1e3 * np.percentile(lat, 50):.0f} ms, p99 {1e3 * np.percentile(lat, 99):.0f} ms"
+            f" over {lat.size} filter updates"),
     ]  # fmt: skip
+    if lat.size > 1:
+        # The first update brings the start in by tempering (annealing.py): on a global start
+        # it casts panoramas over the whole floor, 0.55-0.6 s on the hotel demo against ~12 ms
+        # per update after it. With the demo's ~100 updates the p99 above lies between the two
+        # slowest, that one and the next (which waited for it). Listed apart, as `raspectloc
+        # bench speed` lists it.
+        rest = lat[1:]
+        rows.append(("  after the first", f"p50 {1e3 * np.percentile(rest, 50):.0f} ms, p99 "
+                     f"{1e3 * np.percentile(rest, 99):.0f} ms, max {1e3 * rest.max():.0f} ms "
+                     f"(the first: {1e3 * lat[0]:.0f} ms, the tempered start)"))  # fmt: skip
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
