@@ -172,24 +172,61 @@ class MaterialMcl:
         """Run every compiled kernel this configuration uses once, on a throwaway scan.
 
         numba compiles a kernel on its first call (seconds on a fresh machine, then cached on
-        disk); a service calls this before it declares itself ready, so the first real scan
-        is not late. The particles, weights and odometry are left as they were.
+        disk, and still a few milliseconds to load per process); a service calls this before
+        it declares itself ready, so the first real scan is not late. numba specialises on
+        each argument's layout, read-only flag included (arrays decoded from a message are
+        read-only, a simulator's are not), and some kernels switch to a parallel form above a
+        size (``_kernels.PARALLEL_MIN`` particles, ``CELLS_PARALLEL_MIN`` sensor poses):
+        the throwaway readings come in both forms and the throwaway particles are enough for
+        every form. The particles, weights, odometry, random stream and counters are left as
+        they were (tests/services/localiser/test_warm_up.py checks that the first real updates
+        then meet no kernel form it has not loaded).
         """
+        counters = Counter(self.counters)
+        scratch = np.random.default_rng(0)  # the filter's own stream is not drawn from
         library = self.preprocessor.apply(np.array(self.map.spectra[:1]))  # writable, as scans are
+        signal_rows(library)
         if self.params.uses_material:
             self.similarity.likelihood(library, validate=False)
         cell = self.map.cell_to_world(self._free_cells_at(np.array([0])))[0]
-        poses = np.array([[cell[0], cell[1], 0.0], [cell[0], cell[1], 1.0]])
-        m = self.similarity.m
-        for motion in (np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])):
-            obs = Observation(
-                offsets=sensor_offsets(motion, self.params.probe_frame), bearings=np.array([0.0, 1.0]), ranges=np.array([1.0, np.nan]),
-                has_spectrum=np.array([True, False]), material_likelihood=np.full((2, m), 0.5),
-            )  # fmt: skip
-            self._log_likelihood(poses, obs)
-            if self.lidar_range_model is not None:
-                sweep = LidarSweep(0.0, np.array([0.0, 1.0]), np.array([1.0, np.nan]))
-                self._log_likelihood(poses, obs, self.lidar.observation(sweep, motion[1]))
+        n = max(self.poses.shape[0], self.params.particles, _kernels.PARALLEL_MIN)
+        # All at one cell: one panorama cast, and the sums shared as a converged cloud's are.
+        poses = np.tile([cell[0], cell[1], 0.0], (n, 1))
+        poses[1::2, 2] = 1.0
+        threads = _kernels.numba.get_num_threads() if _kernels.available else 1
+        # Two readings, and enough for the rotating probe's cell listing on every thread.
+        for r in sorted({2, -(-threads * _kernels.CELLS_PARALLEL_MIN // n)}):
+            for motion in (np.zeros((r, 3)), np.linspace([0.0, 0.0, 0.0], [0.01, 0.0, 0.0], r)):
+                for writable in (True, False):
+                    self._warm_likelihood(poses, motion, writable)
+        for count in (2, n):  # the serial and the parallel motion kernels
+            self.motion.sample(poses[:count], poses[0], poses[0] + [0.01, 0.0, 0.01], scratch)
+        weights = np.full(n, 1.0 / n)
+        analyse_modes(poses, weights, self.convergence)
+        if self.params.kld is not None:
+            kld_resample(poses, weights, self.params.kld, scratch)
+        low_variance_resample(weights, n, scratch)
+        self.counters.clear()
+        self.counters.update(counters)
+
+    def _warm_likelihood(self, poses: np.ndarray, motion: np.ndarray, writable: bool) -> None:
+        """One likelihood evaluation (and the lidar's) on throwaway readings taken at
+        ``motion`` (R, 3), their arrays writable or read-only (warm_up)."""
+        r = motion.shape[0]
+        bearings, ranges = np.linspace(0.0, 1.0, r), np.linspace(1.0, 2.0, r)
+        ranges[-1] = np.nan
+        if not writable:
+            bearings.setflags(write=False)
+            ranges.setflags(write=False)
+        obs = Observation(
+            offsets=sensor_offsets(motion, self.params.probe_frame), bearings=bearings,
+            ranges=ranges, has_spectrum=np.arange(r) % 2 == 0,
+            material_likelihood=np.full((r, self.similarity.m), 0.5),
+        )  # fmt: skip
+        self._log_likelihood(poses, obs)
+        if self.lidar_range_model is not None:
+            sweep = LidarSweep(0.0, bearings, ranges)
+            self._log_likelihood(poses, obs, self.lidar.observation(sweep, motion[-1]))
 
     # -- initialisation -------------------------------------------------------------------
     def initialise_gaussian(
