@@ -126,12 +126,23 @@ def test_a_ros2_fed_localiser_matches_the_offline_engine_and_speaks_rmw_zenoh(
         router.publish(keys.SIM_TRUTH, Truth(header=Header(stamp_ns=s_to_ns(built.truth.stamps[0])),
                        pose=Pose2D(*map(float, p0))), block=True)  # fmt: skip
         odom, j = fed.odometry, 0
+        # An update's correction goes out on /tf with the next odometry sample, and lock-step
+        # holds a scan until a sample covers it: once a sample covers an update's scan, wait
+        # for that update's pose before the next sample, or a localiser lagging on a loaded
+        # machine meets most of the tour's odometry first and broadcasts few corrections (seen
+        # once: 1 of 11, beside two benchmarks). The updates are the offline engine's.
+        update_stamps = offline.estimate.stamps
         for i in range(len(built)):
             t_end = built.schedule.stamps[i].max()
+            sent = int(np.searchsorted(update_stamps, built.schedule.stamps[i - 1].max(), "right")) if i else 0  # fmt: skip
             while j < len(odom) and odom.stamps[j] <= t_end:
                 node.publish("/odom", "nav_msgs/msg/Odometry",
                              ros.odometry(s_to_ns(odom.stamps[j]), *built.odometry.poses[j]))
                 j += 1
+                covered = min(int(np.searchsorted(update_stamps, odom.stamps[j - 1], "right")), sent)
+                if covered > len(collector.poses):
+                    assert wait_for(lambda j=j: source.counters()["odom_published"] >= j, 10.0)
+                    assert wait_for(lambda n=covered: len(collector.poses) >= n, 30.0)
             # The scan goes straight to the localiser, the odometry through the relay: wait
             # until the relay has passed it on, or a loaded machine could deliver the scan
             # seconds ahead of its odometry (then refused as from the future).
