@@ -177,15 +177,21 @@ def test_the_laser_goes_off_when_the_session_loses_its_router(rig):
     params = service.ProbeServiceParams(driver=rig.name)
     driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
     stop = threading.Event()
-    with router() as (hub, endpoint):
-        bus = BusConfig(mode="client", connect=(endpoint,), root=hub.root)
-        thread = threading.Thread(target=service.main,
-                                  args=(params, driver_params, bus, "probe", stop))  # fmt: skip
-        thread.start()
-        assert wait_for(lambda: rig.laser_on, 20.0)
-    assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
-    stop.set()
-    thread.join(15.0)
+    thread = None
+    try:
+        with router() as (hub, endpoint):
+            bus = BusConfig(mode="client", connect=(endpoint,), root=hub.root)
+            thread = threading.Thread(target=service.main,
+                                      args=(params, driver_params, bus, "probe", stop))  # fmt: skip
+            thread.start()
+            assert wait_for(lambda: rig.laser_on, 20.0)
+        assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
+    finally:
+        # Also when an assertion failed: a service left running keeps its acquisition loop
+        # busy for the rest of the suite (seen: a later real-time test then failed too).
+        stop.set()
+        if thread is not None:
+            thread.join(15.0)
     assert not thread.is_alive() and not rig.laser_on
 
 
