@@ -174,13 +174,13 @@ class MaterialMcl:
         numba compiles a kernel on its first call (seconds on a fresh machine, then cached on
         disk, and still a few milliseconds to load per process); a service calls this before
         it declares itself ready, so the first real scan is not late. numba specialises on
-        each argument's layout, read-only flag included (arrays decoded from a message are
-        read-only, a simulator's are not), and some kernels switch to a parallel form above a
-        size (``_kernels.PARALLEL_MIN`` particles, ``CELLS_PARALLEL_MIN`` sensor poses):
-        the throwaway readings come in both forms and the throwaway particles are enough for
-        every form. The particles, weights, odometry, random stream and counters are left as
-        they were (tests/services/localiser/test_warm_up.py checks that the first real updates
-        then meet no kernel form it has not loaded).
+        each argument's layout and read-only flag (``match_readings`` makes a scan's readings
+        writable, so one form each), and some kernels switch to a parallel form above a size
+        (``_kernels.PARALLEL_MIN`` particles, ``CELLS_PARALLEL_MIN`` sensor poses): the
+        throwaway particles and readings are enough for every form. The particles, weights,
+        odometry, random stream and counters are left as they were
+        (tests/services/localiser/test_warm_up.py checks that the first real updates then meet
+        no kernel form it has not loaded).
         """
         counters = Counter(self.counters)
         scratch = np.random.default_rng(0)  # the filter's own stream is not drawn from
@@ -197,8 +197,7 @@ class MaterialMcl:
         # Two readings, and enough for the rotating probe's cell listing on every thread.
         for r in sorted({2, -(-threads * _kernels.CELLS_PARALLEL_MIN // n)}):
             for motion in (np.zeros((r, 3)), np.linspace([0.0, 0.0, 0.0], [0.01, 0.0, 0.0], r)):
-                for writable in (True, False):
-                    self._warm_likelihood(poses, motion, writable)
+                self._warm_likelihood(poses, motion)
         for count in (2, n):  # the serial and the parallel motion kernels
             self.motion.sample(poses[:count], poses[0], poses[0] + [0.01, 0.0, 0.01], scratch)
         weights = np.full(n, 1.0 / n)
@@ -209,15 +208,12 @@ class MaterialMcl:
         self.counters.clear()
         self.counters.update(counters)
 
-    def _warm_likelihood(self, poses: np.ndarray, motion: np.ndarray, writable: bool) -> None:
+    def _warm_likelihood(self, poses: np.ndarray, motion: np.ndarray) -> None:
         """One likelihood evaluation (and the lidar's) on throwaway readings taken at
-        ``motion`` (R, 3), their arrays writable or read-only (warm_up)."""
+        ``motion`` (R, 3) (warm_up)."""
         r = motion.shape[0]
         bearings, ranges = np.linspace(0.0, 1.0, r), np.linspace(1.0, 2.0, r)
         ranges[-1] = np.nan
-        if not writable:
-            bearings.setflags(write=False)
-            ranges.setflags(write=False)
         obs = Observation(
             offsets=sensor_offsets(motion, self.params.probe_frame), bearings=bearings,
             ranges=ranges, has_spectrum=np.arange(r) % 2 == 0,
@@ -402,8 +398,10 @@ class MaterialMcl:
             foreign = has & (likelihood.max(axis=1) < self.params.foreign_likelihood)
             evidence &= ~foreign
             self.counters["readings_foreign"] += int(foreign.sum())
-        bearings = np.asarray(scan.bearings, dtype=np.float64)
-        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        # Copies: arrays decoded from a message are read-only, and numba compiles a kernel
+        # once more for a read-only argument; writable, every scan meets the same forms.
+        bearings = np.array(scan.bearings, dtype=np.float64)
+        ranges = np.array(scan.ranges, dtype=np.float64)
         return Readings(stamps, bearings, ranges, has, likelihood, evidence)
 
     def _with_buffered(self, readings: Readings) -> Readings:
