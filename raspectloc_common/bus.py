@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import re
 import threading
@@ -695,6 +696,11 @@ class Bus:
         except Exception:  # a closing session
             return False
 
+    def router_watch(self, silence_s: float) -> RouterWatch:
+        """A :class:`RouterWatch` on this session: linked while its router answers."""
+        self._usable()
+        return RouterWatch(self, silence_s)
+
     # ------------------------------------------------------------ health
 
     def liveliness_token(self, service: str) -> _Handle:
@@ -762,6 +768,64 @@ class Bus:
             return seen.wait(timeout)
         finally:
             watch.close()
+
+
+class RouterWatch:
+    """Whether a client session's router still answers, sooner than Zenoh's own lease says.
+
+    A router that goes silent without closing its link (its host frozen, a cable pulled, a
+    radio out of range) stays in the session's router list until the lease *the router*
+    announced runs out: 10 s by default, and a client cannot shorten it (each side expires the
+    other by the other's lease; measured with zenoh 1.10: a client lease of 2 s still took 10 s,
+    a router lease of 3 s took 2.7 s). So :meth:`linked` also keeps one query in flight on
+    ``<root>/@ping``, a verbatim key no wildcard matches and nobody declares: the router ends it
+    at once with no reply, or stays silent and the query times out.
+    """
+
+    def __init__(self, bus: Bus, silence_s: float) -> None:
+        if not (math.isfinite(silence_s) and silence_s > 0):
+            raise ValueError(f"silence_s: must be finite and > 0, got {silence_s}")
+        self._bus, self.silence_s = bus, silence_s
+        self._key = bus.key("@ping")
+        self._answered_at = time.monotonic()
+        self._in_flight = False
+
+    @property
+    def silent_s(self) -> float:
+        """How long since the router last answered [s]."""
+        return time.monotonic() - self._answered_at
+
+    def linked(self) -> bool:
+        """The session has a router and it answered within ``silence_s``; peers and routers
+        count as linked (they serve others themselves). Call it periodically (it sends the
+        next query once the last one ended) at a period well under ``silence_s``."""
+        if self._bus.config.mode != "client":
+            return True
+        if not self._bus.linked():
+            return False
+        if not self._in_flight:
+            self._ask()
+        return self.silent_s <= self.silence_s
+
+    def _ask(self) -> None:
+        timed_out = False
+
+        def on_reply(reply: Any) -> None:
+            nonlocal timed_out
+            timed_out = True  # nobody serves the key: any reply is zenoh's "Timeout" error
+
+        def on_end() -> None:
+            if not timed_out:
+                self._answered_at = time.monotonic()
+            self._in_flight = False
+
+        self._in_flight = True
+        try:
+            self._bus._session.get(self._key, zenoh.handlers.Callback(on_reply, on_end),
+                                   timeout=self.silence_s)  # fmt: skip
+        except Exception as err:  # a closing session: not answered
+            self._in_flight = False
+            log.debug("%s: router ping not sent: %s", self._key, err)
 
 
 def _answer(

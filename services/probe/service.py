@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from raspectloc_common import keys
-from raspectloc_common.bus import Bus, BusConfig, LoopWatchdog, open_session
+from raspectloc_common.bus import Bus, BusConfig, LoopWatchdog, RouterWatch, open_session
 from raspectloc_common.errors import DriverError
 from raspectloc_common.messages import (
     ERR_BAD_REQUEST,
@@ -49,6 +49,11 @@ class ProbeServiceParams:
     watchdog_stall_s: float = 5.0
     """The health token is withdrawn (the supervisor restarts the probe as hung) when the loop
     is stuck this long [s]; it passes at least every 0.1 s plus one publish when healthy."""
+    router_silence_s: float = 3.0
+    """The laser goes off when the session's router has not answered for this long [s]: a
+    router that goes silent without closing its link (its host frozen, a radio out of range)
+    counts as lost after this, not after the lease it announced (Zenoh's default 10 s). The
+    loop asks every 0.5 s, so at least 1 s."""
     laser_arm_token_file: str | None = None
     """A file holding the secret a ProbeConfigRequest must carry (``arm_token``) to switch the
     laser on over ``srv/probe/config``; None: the laser cannot be armed over the network. Keep
@@ -59,6 +64,9 @@ class ProbeServiceParams:
             raise ValueError(
                 f"watchdog_stall_s: must be finite and > 0, got {self.watchdog_stall_s}"
             )
+        if not (math.isfinite(self.router_silence_s) and self.router_silence_s >= 1.0):
+            raise ValueError(f"router_silence_s: must be finite and >= 1 s (the router is "
+                             f"asked every {_LINK_CHECK_S} s), got {self.router_silence_s}")
         if self.driver not in DRIVERS:
             raise ValueError(f"driver: {self.driver!r} is not one of {', '.join(DRIVERS)}")
         if self.publish not in ("per_rotation", "per_reading"):
@@ -194,12 +202,16 @@ def _declare(
     return handles
 
 
-def _watch_link(bus: Bus, driver: ProbeDriver, was_linked: bool) -> bool:
-    """The laser goes off when the session loses its router (nobody can see or stop what the
-    probe does); it stays off when the link returns, until armed again."""
-    linked = bus.linked()
+def _watch_link(watch: RouterWatch, driver: ProbeDriver, was_linked: bool) -> bool:
+    """The laser goes off when the session loses its router or the router stops answering
+    (nobody can see or stop what the probe does); it stays off when the link returns, until
+    armed again."""
+    linked = watch.linked()
     if was_linked and not linked:
-        log.warning("bus session lost its router: laser off until armed again")
+        silent = watch.silent_s > watch.silence_s
+        log.warning("%s: laser off until armed again",
+                    f"the router has not answered for {watch.silent_s:.1f} s" if silent
+                    else "the bus session lost its router")  # fmt: skip
         disarm = getattr(driver, "disarm_laser", None)
         if callable(disarm):
             try:
@@ -244,11 +256,12 @@ def _loop(
     said_done = False
     published = 0
     next_link_check, linked = 0.0, True
+    router = bus.router_watch(params.router_silence_s)
     while not stop.is_set():
         health.update(driver.up)
         if time.monotonic() >= next_link_check:
             next_link_check = time.monotonic() + _LINK_CHECK_S
-            linked = _watch_link(bus, driver, linked)
+            linked = _watch_link(router, driver, linked)
         chunk = driver.read(_POLL_S)
         if chunk is None:
             if driver.finished and not said_done:

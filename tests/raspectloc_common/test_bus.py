@@ -320,6 +320,33 @@ def test_health_tokens_are_not_matched_by_double_star(pair, root):
         sub.undeclare()
 
 
+def test_router_watch_is_answered_by_the_router_and_reaches_no_queryable(pair, root):
+    """The watch's question goes to ``<root>/@ping``: a verbatim chunk, which ``**`` does not
+    match, so a queryable on the whole root never sees it, and the router answers it itself."""
+    a, b = pair
+    asked = []
+    queryable = b._session.declare_queryable(f"{root}/**", lambda q: asked.append(str(q.key_expr)))
+    try:
+        watch = a.router_watch(1.0)
+        assert wait_for(lambda: watch.linked() and watch.silent_s < 0.2)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:  # several questions, each answered at once
+            assert watch.linked()
+            time.sleep(0.02)
+        assert watch.silent_s < 0.2
+        list(a._session.get(f"{root}/status", timeout=0.2))  # the control: this one it sees
+    finally:
+        queryable.undeclare()
+    assert asked == [f"{root}/status"]
+
+
+def test_router_watch_of_a_router_is_linked_and_rejects_a_bad_silence(hub):
+    assert hub.router_watch(1.0).linked()
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="silence_s: must be finite and > 0"):
+            hub.router_watch(bad)
+
+
 def test_close_undeclares_everything_and_is_idempotent(endpoint, root):
     bus = open_session(BusConfig(mode="router", listen=(endpoint,), root=root))
     with bus:

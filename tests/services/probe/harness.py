@@ -50,6 +50,34 @@ def router() -> Iterator[tuple[Bus, str]]:
         bus.close()
 
 
+_ROUTER_PROCESS = """
+import sys, time
+from raspectloc_common.bus import BusConfig, open_session
+bus = open_session(BusConfig(mode="router", listen=(sys.argv[1],), root=sys.argv[2]))
+print("up", flush=True)
+while True:
+    time.sleep(1)
+"""
+
+
+@contextmanager
+def router_process() -> Iterator[tuple[subprocess.Popen, str, str]]:
+    """A router in its own process (so SIGSTOP can freeze it, as a hung host or a radio out of
+    range would: its link stays open and nothing comes over it): (process, endpoint, root)."""
+    endpoint, root = f"tcp/127.0.0.1:{free_port()}", unique_root()
+    proc = subprocess.Popen([sys.executable, "-c", _ROUTER_PROCESS, endpoint, root],
+                            stdout=subprocess.PIPE, text=True, cwd=REPO)  # fmt: skip
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+        yield proc, endpoint, root
+    finally:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+        proc.wait(STOP_TIMEOUT_S)
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
 def wait_until(cond: Callable[[], Any], timeout: float, what: str, poll: float = 0.02) -> Any:
     """Poll ``cond`` until it returns a truthy value; AssertionError naming ``what`` on timeout."""
     deadline = time.monotonic() + timeout

@@ -143,7 +143,13 @@ def test_armed_readings_carry_the_peak_and_dark_frames_are_taken_with_the_laser_
         spectrum = lit[-1].spectra[0]
         assert spectrum[PIXELS // 2] == pytest.approx(PEAK) and abs(spectrum[0]) < 1e-9
         assert driver.counters["dark_frames"] >= 3 and inst.dark_reads >= 3
-        assert inst.laser  # back on after each dark frame
+        # Back on after each dark frame: from the arm on, every switch-off (a dark frame) is
+        # followed by a switch-on. (Sampling inst.laser alone races the next dark frame.)
+        switches = [c[1] for c in list(inst.calls) if c[0] == "laser"]
+        armed = switches[switches.index(True):]
+        assert armed.count(False) >= 3
+        assert all(a != b for a, b in zip(armed, armed[1:])), switches
+        assert wait_for(lambda: inst.laser, 1.0)
         # The interlock opens: the next dark frame's re-arm is refused and the laser stays off.
         inst.interlock = False
         assert wait_for(lambda: not driver.laser_emitting, 2.0)

@@ -1,6 +1,6 @@
 """Laser safety on each USB backend, through the vendors' code behind the USB fakes: off at
-start, after a fault, when the service stops reading, when its session loses the router, on
-SIGINT and on SIGTERM (the real signal path of ``raspectloc probe``).
+start, after a fault, when the service stops reading, when its session loses the router or the
+router goes silent, on SIGINT and on SIGTERM (the real signal path of ``raspectloc probe``).
 
 wasatch: the instrument's own laser (the fake's latch, set and read back over USB).
 seabreeze: an Ocean spectrometer with its laser on a GPIO enable line (a fake gpiod module).
@@ -189,6 +189,47 @@ def test_the_laser_goes_off_when_the_session_loses_its_router(rig):
     finally:
         # Also when an assertion failed: a service left running keeps its acquisition loop
         # busy for the rest of the suite (seen: a later real-time test then failed too).
+        stop.set()
+        if thread is not None:
+            thread.join(15.0)
+    assert not thread.is_alive() and not rig.laser_on
+
+
+def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_answers_again(
+    rig, caplog
+):
+    """A frozen router keeps its link open and says nothing: Zenoh would drop it only after the
+    lease the router announced (10 s by default); the probe's own question (router_silence_s,
+    1 s here) switches the laser off first, and it stays off when the router answers again."""
+    from raspectloc_common.bus import BusConfig
+    from raspectloc_common.config import from_mapping
+    from services.probe import service
+    from services.probe.drivers import DRIVERS
+    from tests.services.probe.harness import router_process
+
+    caplog.set_level("INFO", logger="services.probe.service")
+    params = service.ProbeServiceParams(driver=rig.name, router_silence_s=1.0)
+    driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
+    stop = threading.Event()
+    thread = None
+    try:
+        with router_process() as (proc, endpoint, root):
+            bus = BusConfig(mode="client", connect=(endpoint,), root=root)
+            thread = threading.Thread(target=service.main,
+                                      args=(params, driver_params, bus, "probe", stop))  # fmt: skip
+            thread.start()
+            assert wait_for(lambda: rig.laser_on, 20.0)
+            proc.send_signal(signal.SIGSTOP)
+            frozen = time.monotonic()
+            assert wait_for(lambda: not rig.laser_on, 5.0), "laser still on, router frozen"
+            # 1 s of silence, plus up to one 0.5 s check period and the laser's switching
+            assert time.monotonic() - frozen < 4.0
+            assert "the router has not answered for" in caplog.text
+            proc.send_signal(signal.SIGCONT)
+            assert wait_for(lambda: "bus session linked again" in caplog.text, 5.0)
+            time.sleep(0.5)  # the loop keeps reading; nothing may switch the laser back on
+            assert not rig.laser_on
+    finally:
         stop.set()
         if thread is not None:
             thread.join(15.0)
