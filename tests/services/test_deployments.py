@@ -102,8 +102,12 @@ def test_sim_deployment_converges_survives_a_localiser_kill_and_cleans_up(tmp_pa
             deadline = time.monotonic() + 15
             while time.monotonic() < deadline and not _converged(poses, truth):
                 time.sleep(0.1)
+            # The message tells a wrong pose from a stream that stopped (the newest truth
+            # stamp, the counts): a CI run once had the poses right but none newer than 25.2 s.
             assert _converged(poses, truth), "the restarted localiser lost the pose:\n" + "\n".join(
-                [str(p) for p in poses[-6:]] + sup.lines[-30:]
+                [str(p) for p in poses[-6:]]
+                + [f"{len(poses)} poses, {len(truth)} truths, newest {max(truth, default=None)}"]
+                + sup.lines[-30:]
             )
         assert sup.stop(timeout=90) == 0, "\n".join(sup.lines[-30:])
     finally:
