@@ -148,7 +148,7 @@ def test_armed_readings_carry_the_peak_and_dark_frames_are_taken_with_the_laser_
         switches = [c[1] for c in list(inst.calls) if c[0] == "laser"]
         armed = switches[switches.index(True):]
         assert armed.count(False) >= 3
-        assert all(a != b for a, b in zip(armed, armed[1:])), switches
+        assert all(a != b for a, b in zip(armed, armed[1:], strict=False)), switches
         assert wait_for(lambda: inst.laser, 1.0)
         # The interlock opens: the next dark frame's re-arm is refused and the laser stays off.
         inst.interlock = False
