@@ -200,7 +200,12 @@ def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_an
 ):
     """A frozen router keeps its link open and says nothing: Zenoh would drop it only after the
     lease the router announced (10 s by default); the probe's own question (router_silence_s,
-    1 s here) switches the laser off first, and it stays off when the router answers again."""
+    1 s here) switches the laser off first, and it stays off when the router answers again.
+
+    The service publishes without blocking here (``block=False``): a blocking publish into
+    the frozen link stalls the loop once the socket's buffers fill, and the driver's stuck-loop
+    watch (consumer_timeout_s) switches the laser off instead (seen in a CI run), which is
+    test_the_laser_goes_off_when_the_service_stops_reading's case, not this one."""
     from raspectloc_common.bus import BusConfig
     from raspectloc_common.config import from_mapping
     from services.probe import service
@@ -208,7 +213,7 @@ def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_an
     from tests.services.probe.harness import router_process
 
     caplog.set_level("INFO", logger="services.probe.service")
-    params = service.ProbeServiceParams(driver=rig.name, router_silence_s=1.0)
+    params = service.ProbeServiceParams(driver=rig.name, router_silence_s=1.0, block=False)
     driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
     stop = threading.Event()
     thread = None
