@@ -776,10 +776,11 @@ class RouterWatch:
     A router that goes silent without closing its link (its host frozen, a cable pulled, a
     radio out of range) stays in the session's router list until the lease *the router*
     announced runs out: 10 s by default, and a client cannot shorten it (each side expires the
-    other by the other's lease; measured with zenoh 1.10: a client lease of 2 s still took 10 s,
-    a router lease of 3 s took 2.7 s). So :meth:`linked` also keeps one query in flight on
-    ``<root>/@ping``, a verbatim key no wildcard matches and nobody declares: the router ends it
-    at once with no reply, or stays silent and the query times out.
+    other by the other's lease; checked by hand with zenoh 1.10: a client lease of 2 s still
+    took 10 s, a router lease of 3 s 2.7 s; the probe's laser figures are in
+    benchmarks/reports/2026-12-18-laser-off.md). So :meth:`linked` also keeps one query in
+    flight on ``<root>/@ping``, a verbatim key no wildcard matches and nobody declares: the
+    router ends it at once with no reply, or stays silent and the query times out.
     """
 
     def __init__(self, bus: Bus, silence_s: float) -> None:
