@@ -16,7 +16,6 @@ Run:  .venv/bin/python benchmarks/first_update.py [--trees . /tmp/base] [--repea
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -38,13 +37,9 @@ from services.bench.report import (  # noqa: E402
     default_report_path,
     markdown_table,
     source_commit,
+    tree_arguments,
+    tree_commit,
 )
-
-
-def tree_commit(tree: Path) -> str:
-    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short=12", "HEAD"],
-                          capture_output=True, text=True, check=False)  # fmt: skip
-    return done.stdout.strip() or "unknown"
 
 
 def one_run(tree: Path, deployment: Path, run_dir: Path, cache: Path) -> dict:
@@ -76,17 +71,8 @@ def one_run(tree: Path, deployment: Path, run_dir: Path, cache: Path) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trees", type=Path, nargs="+", default=[REPO],
-                    help="checkouts whose code runs (default: this one)")  # fmt: skip
-    ap.add_argument("--repeats", type=int, default=2, help="fresh + warm runs per tree")
-    ap.add_argument("--report", type=Path, default=None)
-    args = ap.parse_args()
-    for tree in args.trees:
-        if not (tree / "services" / "cli.py").is_file():
-            ap.error(f"--trees: {tree} is not a raspectloc checkout (no services/cli.py)")
-    if args.repeats < 1:
-        ap.error(f"--repeats: must be >= 1, got {args.repeats}")
+    args = tree_arguments(__doc__.split("\n\n")[0], REPO, 2, "fresh + warm runs per tree",
+                          "services/cli.py")  # fmt: skip
     report_path = args.report or default_report_path("first-update", REPO / "benchmarks" / "reports")
     source_commit()  # pin the code this run measures
     from services.supervisor.local import local_sim_deployment, write_deployment

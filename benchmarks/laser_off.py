@@ -18,7 +18,6 @@ Run:  .venv/bin/python benchmarks/laser_off.py [--trees . /tmp/base] [--repeats 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shlex
@@ -117,12 +116,6 @@ def child(backend: str, event: str, block: bool) -> dict:
             router.wait(10.0)
 
 
-def tree_commit(tree: Path) -> str:
-    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short=12", "HEAD"],
-                          capture_output=True, text=True, check=False)  # fmt: skip
-    return done.stdout.strip() or "unknown"
-
-
 def one_run(tree: Path, backend: str, event: str, block: bool) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree.resolve())}
     done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), "--child",
@@ -139,19 +132,16 @@ def main() -> int:
         print(json.dumps(child(sys.argv[2], sys.argv[3], sys.argv[4] == "1")), flush=True)
         return 0
     sys.path.insert(0, str(REPO))
-    from services.bench.report import Report, default_report_path, source_commit
+    from services.bench.report import (
+        Report,
+        default_report_path,
+        source_commit,
+        tree_arguments,
+        tree_commit,
+    )
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trees", type=Path, nargs="+", default=[REPO],
-                    help="checkouts whose code runs (default: this one)")  # fmt: skip
-    ap.add_argument("--repeats", type=int, default=3, help="runs per tree and configuration")
-    ap.add_argument("--report", type=Path, default=None)
-    args = ap.parse_args()
-    for tree in args.trees:
-        if not (tree / "services" / "probe" / "service.py").is_file():
-            ap.error(f"--trees: {tree} is not a raspectloc checkout (no services/probe/service.py)")
-    if args.repeats < 1:
-        ap.error(f"--repeats: must be >= 1, got {args.repeats}")
+    args = tree_arguments(__doc__.split("\n\n")[0], REPO, 3, "runs per tree and configuration",
+                          "services/probe/service.py")  # fmt: skip
     report_path = args.report or default_report_path("laser-off", REPO / "benchmarks" / "reports")
     source_commit()  # pin the code this run measures
     rows = []

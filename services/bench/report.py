@@ -73,6 +73,37 @@ def source_commit() -> str:
     return head.stdout.strip() + (" +changes" if dirty.stdout.strip() else "")
 
 
+def tree_commit(tree: Path) -> str:
+    """The short commit of another checkout (a before/after benchmark's ``--trees``)."""
+    import subprocess
+
+    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short=12", "HEAD"],
+                          capture_output=True, text=True, check=False)  # fmt: skip
+    return done.stdout.strip() or "unknown"
+
+
+def tree_arguments(
+    description: str, repo: Path, repeats: int, repeats_help: str, marker: str
+) -> Any:
+    """Parsed ``--trees`` (checkouts whose code runs, default ``repo``), ``--repeats`` and
+    ``--report`` of a benchmark that alternates trees run by run; a tree without the file
+    ``marker`` (relative to it) is refused."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--trees", type=Path, nargs="+", default=[repo],
+                    help="checkouts whose code runs (default: this one)")  # fmt: skip
+    ap.add_argument("--repeats", type=int, default=repeats, help=repeats_help)
+    ap.add_argument("--report", type=Path, default=None)
+    args = ap.parse_args()
+    for tree in args.trees:
+        if not (tree / marker).is_file():
+            ap.error(f"--trees: {tree} is not a raspectloc checkout (no {marker})")
+    if args.repeats < 1:
+        ap.error(f"--repeats: must be >= 1, got {args.repeats}")
+    return args
+
+
 def command_line(argv: Sequence[str] | None = None) -> str:
     """The command that regenerates a report: ``raspectloc`` plus the arguments given."""
     args = sys.argv[1:] if argv is None else list(argv)
