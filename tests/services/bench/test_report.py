@@ -1,6 +1,8 @@
 import argparse
 import datetime as dt
 import re
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -10,6 +12,8 @@ from services.bench.report import (
     default_report_path,
     markdown_table,
     median_spread,
+    tree_arguments,
+    tree_commit,
 )
 
 
@@ -60,3 +64,24 @@ def test_run_files_keep_partial_rows_until_finished(tmp_path):
     files.partial.write_text('{"a": 1}\n')  # a job's row, as the runs append them
     files.finish([{"a": 1}, {"b": 2.5}], default=float)
     assert files.raw.read_text() == '{"a": 1}\n{"b": 2.5}\n' and not files.partial.exists()
+
+
+def test_tree_commit_is_git_s_short_head_or_unknown(tmp_path):
+    repo = Path(__file__).resolve().parents[3]
+    done = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"],
+                          capture_output=True, text=True, check=False)  # fmt: skip
+    assert tree_commit(repo) == (done.stdout.strip() or "unknown")
+    assert tree_commit(tmp_path) == "unknown"  # not a git checkout
+
+
+def test_tree_arguments_default_to_this_checkout_and_refuse_bad_ones(tmp_path, monkeypatch, capsys):
+    repo = Path(__file__).resolve().parents[3]
+    monkeypatch.setattr("sys.argv", ["bench"])
+    args = tree_arguments("d", repo, 3, "runs", "services/cli.py")
+    assert args.trees == [repo] and args.repeats == 3 and args.report is None
+    for argv, message in ((["--trees", str(tmp_path)], f"{tmp_path} is not a raspectloc checkout "
+                           "(no services/cli.py)"), (["--repeats", "0"], "must be >= 1, got 0")):  # fmt: skip
+        monkeypatch.setattr("sys.argv", ["bench", *argv])
+        with pytest.raises(SystemExit) as exit_:
+            tree_arguments("d", repo, 3, "runs", "services/cli.py")
+        assert exit_.value.code == 2 and message in capsys.readouterr().err
