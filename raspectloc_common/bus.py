@@ -822,8 +822,14 @@ class RouterWatch:
 
         self._in_flight = True
         try:
+            # Never blocks the caller: a query waits for room in a full queue by default
+            # (a frozen link fills it, and the probe's loop stalled in this call); at a
+            # priority of its own it does not wait behind the scans of a busy, live link.
             self._bus._session.get(self._key, zenoh.handlers.Callback(on_reply, on_end),
-                                   timeout=self.silence_s)  # fmt: skip
+                                   timeout=self.silence_s,
+                                   congestion_control=zenoh.CongestionControl.DROP,
+                                   priority=zenoh.Priority.INTERACTIVE_HIGH,
+                                   express=True)  # fmt: skip
         except Exception as err:  # a closing session: not answered
             self._in_flight = False
             log.debug("%s: router ping not sent: %s", self._key, err)

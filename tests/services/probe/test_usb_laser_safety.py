@@ -167,25 +167,32 @@ def test_the_probe_command_switches_the_laser_off_on_a_signal(rig, sig, tmp_path
     assert code == 0 and not rig.laser_on
 
 
-def test_the_laser_goes_off_when_the_session_loses_its_router(rig):
+def test_the_laser_goes_off_when_the_session_loses_its_router(rig, caplog):
+    """The router's process dies (SIGKILL: the kernel closes its sockets, as on a crash). Not
+    an in-process router closed by the test: in two CI runs the laser was still on 5 s after
+    such a close, with no sign in the log that the service had noticed anything, which a
+    router in another process cannot cause (the shared Zenoh runtime of one process can)."""
     from raspectloc_common.bus import BusConfig
     from raspectloc_common.config import from_mapping
     from services.probe import service
     from services.probe.drivers import DRIVERS
-    from tests.services.probe.harness import router
+    from tests.services.probe.harness import router_process
 
+    caplog.set_level("INFO", logger="services.probe.service")
     params = service.ProbeServiceParams(driver=rig.name)
     driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
     stop = threading.Event()
     thread = None
     try:
-        with router() as (hub, endpoint):
-            bus = BusConfig(mode="client", connect=(endpoint,), root=hub.root)
+        with router_process() as (proc, endpoint, root):
+            bus = BusConfig(mode="client", connect=(endpoint,), root=root)
             thread = threading.Thread(target=service.main,
                                       args=(params, driver_params, bus, "probe", stop))  # fmt: skip
             thread.start()
-            assert wait_for(lambda: rig.laser_on, 20.0)
-        assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
+            # The driver arms the laser before the session opens: wait for both.
+            assert wait_for(lambda: rig.laser_on and "publishing on" in caplog.text, 20.0)
+            proc.kill()
+            assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
     finally:
         # Also when an assertion failed: a service left running keeps its acquisition loop
         # busy for the rest of the suite (seen: a later real-time test then failed too).
@@ -223,7 +230,9 @@ def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_an
             thread = threading.Thread(target=service.main,
                                       args=(params, driver_params, bus, "probe", stop))  # fmt: skip
             thread.start()
-            assert wait_for(lambda: rig.laser_on, 20.0)
+            # The driver arms the laser before the session opens: wait for both (a router
+            # frozen before the session linked made the service fail to start, laser off).
+            assert wait_for(lambda: rig.laser_on and "publishing on" in caplog.text, 20.0)
             proc.send_signal(signal.SIGSTOP)
             frozen = time.monotonic()
             assert wait_for(lambda: not rig.laser_on, 5.0), "laser still on, router frozen"
