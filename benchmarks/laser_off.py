@@ -93,11 +93,13 @@ def child(backend: str, event: str, block: bool) -> dict:
             thread = threading.Thread(target=service.main,
                                       args=(params, driver_params, bus, "probe", stop))  # fmt: skip
             thread.start()
+            # The driver arms the laser before the service's session opens: wait for both.
             end = time.monotonic() + DEADLINE_S
-            while not rig.laser_on and time.monotonic() < end:
+            linked = lambda: any("publishing on" in ln for ln in lines)  # noqa: E731
+            while not (rig.laser_on and linked()) and time.monotonic() < end:
                 time.sleep(0.005)
-            if not rig.laser_on:
-                raise RuntimeError(f"{backend}: the laser never came on")
+            if not (rig.laser_on and linked()):
+                raise RuntimeError(f"{backend}: the laser never came on, or no session")
             time.sleep(0.5)  # publishing for a while, as in service
             router.send_signal(signal.SIGKILL if event == "killed" else signal.SIGSTOP)
             at = time.monotonic()
