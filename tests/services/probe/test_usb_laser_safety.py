@@ -13,6 +13,7 @@ import os
 import signal
 import threading
 import time
+from contextlib import contextmanager
 
 import pytest
 import yaml
@@ -167,11 +168,12 @@ def test_the_probe_command_switches_the_laser_off_on_a_signal(rig, sig, tmp_path
     assert code == 0 and not rig.laser_on
 
 
-def test_the_laser_goes_off_when_the_session_loses_its_router(rig, caplog):
-    """The router's process dies (SIGKILL: the kernel closes its sockets, as on a crash). Not
-    an in-process router closed by the test: in two CI runs the laser was still on 5 s after
-    such a close, with no sign in the log that the service had noticed anything, which a
-    router in another process cannot cause (the shared Zenoh runtime of one process can)."""
+@contextmanager
+def _service_with_router_process(rig, caplog, **service_params):
+    """``rig``'s probe service in a thread, a client of a router in its own process, once its
+    laser is on and its session open: yields the router's process. The service is stopped at
+    the end, also when an assertion failed (a service left running keeps its acquisition loop
+    busy for the rest of the suite; seen: a later real-time test then failed too)."""
     from raspectloc_common.bus import BusConfig
     from raspectloc_common.config import from_mapping
     from services.probe import service
@@ -179,7 +181,7 @@ def test_the_laser_goes_off_when_the_session_loses_its_router(rig, caplog):
     from tests.services.probe.harness import router_process
 
     caplog.set_level("INFO", logger="services.probe.service")
-    params = service.ProbeServiceParams(driver=rig.name)
+    params = service.ProbeServiceParams(driver=rig.name, **service_params)
     driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
     stop = threading.Event()
     thread = None
@@ -189,17 +191,25 @@ def test_the_laser_goes_off_when_the_session_loses_its_router(rig, caplog):
             thread = threading.Thread(target=service.main,
                                       args=(params, driver_params, bus, "probe", stop))  # fmt: skip
             thread.start()
-            # The driver arms the laser before the session opens: wait for both.
+            # The driver arms the laser before the session opens: wait for both (a router
+            # frozen before the session linked made the service fail to start, laser off).
             assert wait_for(lambda: rig.laser_on and "publishing on" in caplog.text, 20.0)
-            proc.kill()
-            assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
+            yield proc
     finally:
-        # Also when an assertion failed: a service left running keeps its acquisition loop
-        # busy for the rest of the suite (seen: a later real-time test then failed too).
         stop.set()
         if thread is not None:
             thread.join(15.0)
     assert not thread.is_alive() and not rig.laser_on
+
+
+def test_the_laser_goes_off_when_the_session_loses_its_router(rig, caplog):
+    """The router's process dies (SIGKILL: the kernel closes its sockets, as on a crash). Not
+    an in-process router closed by the test: in two CI runs the laser was still on 5 s after
+    such a close with nothing logged by the service; unexplained (the one Zenoh runtime that
+    router and the service shared in one process is a guess), and no deployment has it."""
+    with _service_with_router_process(rig, caplog) as router:
+        router.kill()
+        assert wait_for(lambda: not rig.laser_on, 5.0)  # the router is gone
 
 
 def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_answers_again(
@@ -213,41 +223,17 @@ def test_the_laser_goes_off_when_the_router_goes_silent_and_stays_off_when_it_an
     the frozen link stalls the loop once the socket's buffers fill, and the driver's stuck-loop
     watch (consumer_timeout_s) switches the laser off instead (seen in a CI run), which is
     test_the_laser_goes_off_when_the_service_stops_reading's case, not this one."""
-    from raspectloc_common.bus import BusConfig
-    from raspectloc_common.config import from_mapping
-    from services.probe import service
-    from services.probe.drivers import DRIVERS
-    from tests.services.probe.harness import router_process
-
-    caplog.set_level("INFO", logger="services.probe.service")
-    params = service.ProbeServiceParams(driver=rig.name, router_silence_s=1.0, block=False)
-    driver_params = from_mapping(DRIVERS[rig.name].params, rig.section, rig.name)
-    stop = threading.Event()
-    thread = None
-    try:
-        with router_process() as (proc, endpoint, root):
-            bus = BusConfig(mode="client", connect=(endpoint,), root=root)
-            thread = threading.Thread(target=service.main,
-                                      args=(params, driver_params, bus, "probe", stop))  # fmt: skip
-            thread.start()
-            # The driver arms the laser before the session opens: wait for both (a router
-            # frozen before the session linked made the service fail to start, laser off).
-            assert wait_for(lambda: rig.laser_on and "publishing on" in caplog.text, 20.0)
-            proc.send_signal(signal.SIGSTOP)
-            frozen = time.monotonic()
-            assert wait_for(lambda: not rig.laser_on, 5.0), "laser still on, router frozen"
-            # 1 s of silence, plus up to one 0.5 s check period and the laser's switching
-            assert time.monotonic() - frozen < 4.0
-            assert "the router has not answered for" in caplog.text
-            proc.send_signal(signal.SIGCONT)
-            assert wait_for(lambda: "bus session linked again" in caplog.text, 5.0)
-            time.sleep(0.5)  # the loop keeps reading; nothing may switch the laser back on
-            assert not rig.laser_on
-    finally:
-        stop.set()
-        if thread is not None:
-            thread.join(15.0)
-    assert not thread.is_alive() and not rig.laser_on
+    with _service_with_router_process(rig, caplog, router_silence_s=1.0, block=False) as router:
+        router.send_signal(signal.SIGSTOP)
+        frozen = time.monotonic()
+        assert wait_for(lambda: not rig.laser_on, 5.0), "laser still on, router frozen"
+        # 1 s of silence, plus up to one 0.5 s check period and the laser's switching
+        assert time.monotonic() - frozen < 4.0
+        assert "the router has not answered for" in caplog.text
+        router.send_signal(signal.SIGCONT)
+        assert wait_for(lambda: "bus session linked again" in caplog.text, 5.0)
+        time.sleep(0.5)  # the loop keeps reading; nothing may switch the laser back on
+        assert not rig.laser_on
 
 
 @pytest.mark.skipif(importlib.util.find_spec("wasatch") is None, reason="wasatch not installed")
