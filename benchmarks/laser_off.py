@@ -22,7 +22,6 @@ import json
 import os
 import shlex
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -31,6 +30,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
+# Its own router script, not tests.services.probe.harness.router_process: the trees compared
+# (86c3e7d for the report) may predate that helper, and the child runs a tree's own code.
 ROUTER = """
 import sys, time
 from raspectloc_common.bus import BusConfig, open_session
@@ -50,12 +51,6 @@ REASONS = (
 )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def child(backend: str, event: str, block: bool) -> dict:
     """One run in this process (its code is the tree on sys.path): the result as a dict."""
     import logging
@@ -67,6 +62,7 @@ def child(backend: str, event: str, block: bool) -> dict:
     from raspectloc_common.config import from_mapping
     from services.probe import service
     from services.probe.drivers import DRIVERS
+    from tests.services.probe.harness import free_port, unique_root
     from tests.services.probe.test_usb_laser_safety import Rig
 
     lines: list[str] = []
@@ -77,7 +73,7 @@ def child(backend: str, event: str, block: bool) -> dict:
 
     logging.getLogger("services.probe").addHandler(Keep())
     logging.getLogger("services.probe").setLevel(logging.INFO)
-    endpoint, root = f"tcp/127.0.0.1:{_free_port()}", f"bench/{os.getpid()}"
+    endpoint, root = f"tcp/127.0.0.1:{free_port()}", unique_root()
     router = subprocess.Popen([sys.executable, "-c", ROUTER, endpoint, root],
                               stdout=subprocess.PIPE, text=True)  # fmt: skip
     stop = threading.Event()
